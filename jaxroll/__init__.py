@@ -1,0 +1,22 @@
+"""jaxroll: batch kinematics of two rigid bodies in rolling contact (Li & Canny 1990).
+
+Importing jaxroll never changes JAX's global configuration. For float64 run
+`jax.config.update("jax_enable_x64", True)` before creating arrays (or set the
+environment variable `JAX_ENABLE_X64=1`).
+"""
+
+from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
+from ._geometry import Geometry as Geometry, geometry as geometry
+from ._results import RESULTS as RESULTS
+from ._surface import (
+    AbstractSurface as AbstractSurface,
+    Atlas as Atlas,
+    Cylinder as Cylinder,
+    Ellipsoid as Ellipsoid,
+    ParametricSurface as ParametricSurface,
+    Plane as Plane,
+    Sphere as Sphere,
+    Torus as Torus,
+)
+
+__version__ = "0.1.0"

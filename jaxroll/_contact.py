@@ -1,0 +1,433 @@
+"""Contact pairs, configurations, Montana's kinematic equations and relative poses.
+
+obj1 rolls on obj2. A configuration is `p = (u1, u2, psi)` plus the chart of each
+contact point (MATH.md section 2); the rolling fields are the paper's eq. (10)/(11)
+(MATH.md section 3).
+"""
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from ._custom_types import Point
+from ._geometry import Geometry, geometry_status, local_geometry
+from ._misc import as_float, det2, eps, inv2, j2, q_psi, rot_psi, safe_norm
+from ._surface import AbstractSurface, Plane, _check_positive, _param
+
+
+class Config(eqx.Module):
+    """A contact configuration: `coords = (u1, v1, u2, v2, psi)` (5,) for two surfaces,
+    `(u1, u2, v2, psi)` (4,) for the disk, and `charts = (chart1, chart2)` (2,) int32.
+
+    A plain length-5 array is accepted wherever a `Config` is, meaning charts (0, 0).
+    """
+
+    coords: Float[Array, " n"]
+    charts: Int[Array, "2"]
+
+    def __init__(self, coords: ArrayLike, charts: ArrayLike = (0, 0)):
+        self.coords = as_float(coords)
+        self.charts = jnp.asarray(charts, dtype=jnp.int32)
+
+    @classmethod
+    def make(cls, u1, u2, psi, charts=(0, 0)) -> "Config":
+        """`Config` from its parts: `u1` (2,) (or a scalar for the disk), `u2` (2,),
+        `psi` scalar."""
+        u1 = jnp.atleast_1d(as_float(u1))
+        u2, psi = as_float(u2), as_float(psi)
+        dtype = jnp.result_type(u1, u2, psi)
+        return cls(
+            jnp.concatenate(
+                [u1.astype(dtype), u2.astype(dtype), psi[None].astype(dtype)]
+            ),
+            charts,
+        )
+
+    @property
+    def u1(self) -> Array:
+        return self.coords[:-3]
+
+    @property
+    def u2(self) -> Array:
+        return self.coords[-3:-1]
+
+    @property
+    def psi(self) -> Array:
+        return self.coords[-1]
+
+    @property
+    def chart1(self) -> Array:
+        return self.charts[0]
+
+    @property
+    def chart2(self) -> Array:
+        return self.charts[1]
+
+
+def as_config(p: Any, dim: int = 5) -> Config:
+    """Accept a `Config` or a plain array of length `dim` (charts (0, 0))."""
+    if isinstance(p, Config):
+        cfg = p
+    else:
+        cfg = Config(p)
+    if cfg.coords.shape != (dim,):
+        raise ValueError(
+            f"A contact configuration of this pair has shape ({dim},), got "
+            f"{cfg.coords.shape}. Use jax.vmap for batches."
+        )
+    if cfg.charts.shape != (2,):
+        raise ValueError(f"Config.charts must have shape (2,), got {cfg.charts.shape}.")
+    return cfg
+
+
+class Disk(eqx.Module):
+    """The paper's disk (Example 2.5): a circle of radius `radius` rolling upright on
+    the plane. In its body frame the circle is `c(u) = r (sin u, 0, -cos u)` (axle
+    along body y). Its configuration is `(u1, u2, v2, psi)`: angle of the contact
+    point on the rim, contact point on the plane, heading angle."""
+
+    radius: Array
+
+    def __init__(self, radius: ArrayLike = 1.0):
+        _check_positive("radius", radius, "Disk")
+        self.radius = _param(radius)
+
+    def rim(self, u: Array) -> tuple[Array, Array, Array]:
+        """Point, unit tangent and outward unit normal of the rim at angle `u`."""
+        r = self.radius.astype(u.dtype)
+        s, c = jnp.sin(u), jnp.cos(u)
+        z = jnp.zeros_like(u)
+        point = r * jnp.stack([s, z, -c])
+        tangent = jnp.stack([c, z, s])
+        normal = jnp.stack([s, z, -c])
+        return point, tangent, normal
+
+
+def relative_curvature_tolerance(dtype) -> float:
+    return 1e3 * eps(dtype)
+
+
+_PAIR_MESSAGES = (
+    "",
+    "ContactPair: the configuration contains NaN or inf.",
+    "ContactPair: a contact point is outside the domain of its chart; move it to "
+    "another chart (surface.best_chart) or check the configuration.",
+    "ContactPair: a chart is singular at the contact point (f_u x f_v = 0, e.g. a "
+    "pole of the sphere's chart 0); express the point in another chart.",
+    "ContactPair: the relative curvature K1 + K2~ is singular (conforming contact, "
+    "e.g. a ball in a spherical cup of the same radius, or two planes): the rolling "
+    "equations are undefined. Use surfaces whose relative curvature is invertible.",
+)
+
+
+class ContactPair(eqx.Module):
+    """Two bodies in contact: `obj1` rolls on `obj2`.
+
+    `obj1` is a surface (or `jr.Disk`), `obj2` a surface (a plane for the disk).
+    Methods take a configuration `p` (`jr.Config` or a plain array, charts (0, 0)).
+    """
+
+    obj1: Any
+    obj2: AbstractSurface
+
+    def __init__(self, obj1, obj2):
+        if isinstance(obj1, Disk):
+            if not isinstance(obj2, Plane):
+                raise ValueError("ContactPair: jr.Disk rolls on jr.Plane() only.")
+        elif not isinstance(obj1, AbstractSurface):
+            raise TypeError(
+                f"ContactPair: obj1 must be a jaxroll surface, got {type(obj1).__name__}."
+            )
+        if not isinstance(obj2, AbstractSurface):
+            raise TypeError(
+                f"ContactPair: obj2 must be a jaxroll surface, got {type(obj2).__name__}."
+            )
+        self.obj1 = obj1
+        self.obj2 = obj2
+
+    @property
+    def is_disk(self) -> bool:
+        return isinstance(self.obj1, Disk)
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the configuration space (5; 4 for the disk)."""
+        return 4 if self.is_disk else 5
+
+    def config(self, p) -> Config:
+        return as_config(p, self.dim)
+
+    # ------------------------------------------------------------------ geometry
+
+    def geometries(self, p) -> tuple[Geometry, Geometry]:
+        """Local geometry of both bodies at the contact (no checks)."""
+        p = self.config(p)
+        if self.is_disk:
+            raise ValueError("geometries: not defined for jr.Disk (a curve body).")
+        g1 = local_geometry(self.obj1, p.u1, p.chart1)
+        g2 = local_geometry(self.obj2, p.u2, p.chart2)
+        return g1, g2
+
+    def status(self, p) -> Array:
+        """Integer status of a configuration: 0 ok, 1 non-finite, 2 outside a chart,
+        3 singular chart, 4 singular relative curvature (see `jr.RESULTS`)."""
+        p = self.config(p)
+        if self.is_disk:
+            return jnp.where(jnp.all(jnp.isfinite(p.coords)), 0, 1).astype(jnp.int32)
+        g1, g2 = self.geometries(p)
+        s1 = geometry_status(self.obj1, p.u1, p.chart1, g1)
+        s2 = geometry_status(self.obj2, p.u2, p.chart2, g2)
+        fin = jnp.isfinite(p.psi)
+        s = jnp.where(s1 != 0, s1, s2)
+        s = jnp.where(fin, s, 1)
+        krel = g1.curvature + _tilde(g2.curvature, p.psi)
+        bad = _relative_curvature_bad(krel)
+        return jnp.where((s == 0) & bad, 4, s).astype(jnp.int32)
+
+    def _checked(self, p: Config, x):
+        status = self.status(p)
+        return eqx.branched_error_if(x, status != 0, status, _PAIR_MESSAGES)
+
+    def relative_curvature(self, p) -> Array:
+        """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (MATH.md section 2). Shape (2, 2)."""
+        p = self.config(p)
+        g1, g2 = self.geometries(p)
+        return g1.curvature + _tilde(g2.curvature, p.psi)
+
+    # ------------------------------------------------------------ rolling fields
+
+    def rolling_fields(self, p, *, check: bool = True) -> Array:
+        """The rolling vector fields `[X1 X2]` (the paper's eq. (10)-(11); MATH.md
+        section 3): `p' = X1(p) w_x + X2(p) w_y` for rolling with angular velocity
+        `(w_x, w_y, 0)` in obj1's contact frame and no slip.
+
+        Shape (5, 2) (rows `u1, v1, u2, v2, psi`); for the disk (4, 2), columns
+        "driving" (unit rate of the rim angle) and "steering" (unit spin about the
+        plane normal).
+        """
+        p = self.config(p)
+        if self.is_disk:
+            out = _disk_fields(self.obj1, p)
+            return self._checked(p, out) if check else out
+        g1, g2 = self.geometries(p)
+        R = rot_psi(p.psi)
+        A = inv2(g1.curvature + R @ g2.curvature @ R)
+        AJ = A @ j2(A.dtype)
+        top = inv2(g1.metric) @ AJ
+        mid = inv2(g2.metric) @ R @ AJ
+        last = g1.torsion @ AJ + g2.torsion @ (R @ AJ)
+        out = jnp.concatenate([top, mid, last[None]], axis=0)
+        return self._checked(p, out) if check else out
+
+    def velocity(self, p, omega: ArrayLike, v: ArrayLike | None = None, *, check=True):
+        """`p'` from Montana's kinematic equations of contact (the paper's Theorem 2.1;
+        MATH.md section 3), sliding and spinning included.
+
+        `omega`, `v` (3,): angular velocity of obj1 relative to obj2 and the slip
+        velocity of obj1's contact point, both in obj1's contact frame `x1, y1, n1`.
+        `v[2]` must be 0 (the bodies stay in contact). Returns shape (5,) ((4,) for
+        the disk, which ignores nothing: `omega[0]` must be 0 as it stays upright).
+        """
+        p = self.config(p)
+        omega = as_float(omega)
+        if omega.shape != (3,):
+            raise ValueError(f"velocity: `omega` must have shape (3,), got {omega.shape}.")
+        v = jnp.zeros_like(omega) if v is None else as_float(v)
+        if v.shape != (3,):
+            raise ValueError(f"velocity: `v` must have shape (3,), got {v.shape}.")
+        dtype = jnp.result_type(p.coords, omega, v)
+        omega, v = omega.astype(dtype), v.astype(dtype)
+        v = eqx.error_if(
+            v,
+            jnp.abs(v[2]) > 0,
+            "velocity: the normal slip v[2] must be 0: the bodies stay in contact.",
+        )
+        if self.is_disk:
+            omega = eqx.error_if(
+                omega,
+                jnp.abs(omega[0]) > 0,
+                "velocity: the disk stays upright, so omega[0] (tipping) must be 0.",
+            )
+            r = self.obj1.radius.astype(dtype)
+            R = rot_psi(p.psi)
+            du1 = -omega[1]
+            du2 = R @ jnp.stack([-r * omega[1] + v[0], v[1]])
+            out = jnp.concatenate([du1[None], du2, omega[2][None]])
+            return self._checked(p, out) if check else out
+        g1, g2 = self.geometries(p)
+        R = rot_psi(p.psi)
+        K2t = R @ g2.curvature @ R
+        A = inv2(g1.curvature + K2t)
+        w = j2(dtype) @ omega[:2]
+        du1 = inv2(g1.metric) @ A @ (w - K2t @ v[:2])
+        du2 = inv2(g2.metric) @ R @ A @ (w + g1.curvature @ v[:2])
+        dpsi = omega[2] + g1.torsion @ g1.metric @ du1 + g2.torsion @ g2.metric @ du2
+        out = jnp.concatenate([du1, du2, dpsi[None]])
+        return self._checked(p, out) if check else out
+
+    # --------------------------------------------------------------------- poses
+
+    def contact_frames(self, p) -> tuple[Array, Array, Array, Array]:
+        """`(F1, c1, F2, c2)`: contact frames (3, 3) and points (3,) in each body."""
+        p = self.config(p)
+        if self.is_disk:
+            c1, t, n = self.obj1.rim(p.u1[0])
+            F1 = jnp.stack([t, jnp.cross(n, t), n], axis=1)
+            g2 = local_geometry(self.obj2, p.u2, p.chart2)
+            return F1, c1, g2.frame, g2.point
+        g1, g2 = self.geometries(p)
+        return g1.frame, g1.point, g2.frame, g2.point
+
+    def pose(self, p, *, check: bool = True) -> Float[Array, "4 4"]:
+        """Relative pose of obj1 in obj2's frame (MATH.md section 2), a (4, 4)
+        homogeneous matrix mapping obj1 body coordinates to obj2 coordinates:
+        `R12 = F2 Q(psi)^T F1^T`, `o12 = c2 - R12 c1`."""
+        p = self.config(p)
+        F1, c1, F2, c2 = self.contact_frames(p)
+        R12 = F2 @ q_psi(p.psi).T @ F1.T
+        o12 = c2 - R12 @ c1
+        top = jnp.concatenate([R12, o12[:, None]], axis=1)
+        bottom = jnp.zeros((1, 4), R12.dtype).at[0, 3].set(1.0)
+        out = jnp.concatenate([top, bottom], axis=0)
+        if check and not self.is_disk:
+            out = self._checked(p, out)
+        return out
+
+    def config_from_pose(
+        self, g: ArrayLike, charts: ArrayLike | None = None, *, tol: float | None = None
+    ) -> Config:
+        """Inverse of `pose`: the contact configuration of a relative pose `g` (4, 4)
+        in which the bodies touch. Contact points are found by a grid start over each
+        of obj1's charts and Levenberg-Marquardt (optimistix) on
+        `g f1(q1) = f2(q2)`, `R12 n1 = -n2`; then each point is moved to its best chart
+        (or to `charts` if given). Raises if `g` is not a pose in contact (residual
+        above `tol`)."""
+        g = as_float(g)
+        if g.shape != (4, 4):
+            raise ValueError(f"config_from_pose: `g` must have shape (4, 4), got {g.shape}.")
+        if self.is_disk:
+            return _disk_config_from_pose(self, g, charts)
+        dtype = g.dtype
+        tol = (1e-8 if dtype == jnp.float64 else 1e-3) if tol is None else tol
+        R12, o12 = g[:3, :3], g[:3, 3]
+        obj1, obj2 = self.obj1, self.obj2
+
+        def solve(i1: int):
+            # obj1 points in obj2's frame; start from the closest grid pair.
+            (ulo, vlo), (uhi, vhi) = _box(obj1, i1)
+            us = jnp.linspace(ulo, uhi, 18, dtype=dtype)[1:-1]
+            vs = jnp.linspace(vlo, vhi, 18, dtype=dtype)[1:-1]
+            grid = jnp.stack(jnp.meshgrid(us, vs, indexing="ij"), -1).reshape(-1, 2)
+
+            def score(q1):
+                x = R12 @ obj1._embed(q1, i1) + o12
+                q2 = obj2.inverse(x, 0)
+                return jnp.sum((obj2.embed(q2, 0) - x) ** 2), q2
+
+            scores, q2s = jax.vmap(score)(grid)
+            k = jnp.argmin(scores)
+            y0 = jnp.concatenate([grid[k], q2s[k]])
+
+            def residual(y, args):
+                g1 = local_geometry(obj1, y[:2], i1)
+                g2 = local_geometry(obj2, y[2:], 0)
+                return jnp.concatenate(
+                    [R12 @ g1.point + o12 - g2.point, R12 @ g1.normal + g2.normal]
+                )
+
+            sol = optx.least_squares(
+                residual,
+                optx.LevenbergMarquardt(rtol=1e-13, atol=1e-13),
+                y0,
+                max_steps=200,
+                throw=False,
+            )
+            res = safe_norm(residual(sol.value, None))
+            return sol.value, res
+
+        best = None
+        for i1 in range(obj1.num_charts):
+            y, res = solve(i1)
+            if best is None:
+                best = (y, res, jnp.asarray(i1, jnp.int32))
+            else:
+                better = res < best[1]
+                best = (
+                    jnp.where(better, y, best[0]),
+                    jnp.where(better, res, best[1]),
+                    jnp.where(better, i1, best[2]).astype(jnp.int32),
+                )
+        y, res, c1 = best
+        q1, q2 = y[:2], y[2:]
+        c2 = jnp.asarray(0, jnp.int32)
+        if charts is None:
+            c1n, q1 = obj1.best_chart(q1, c1)
+            c2n, q2 = obj2.best_chart(q2, c2)
+        else:
+            c1n, c2n = (jnp.asarray(c, jnp.int32) for c in np.asarray(charts))
+            q1 = obj1.transition(q1, c1, c1n)
+            q2 = obj2.transition(q2, c2, c2n)
+        F1 = local_geometry(obj1, q1, c1n).frame
+        F2 = local_geometry(obj2, q2, c2n).frame
+        # [x2 y2 n2] = R12 [x1 y1 n1] Q(psi) in obj2's frame.
+        Qm = (R12 @ F1).T @ F2
+        psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
+        res = eqx.error_if(
+            res,
+            ~(res <= tol),
+            "config_from_pose: the pose does not put the bodies in contact (no pair of "
+            "points with g f1(q1) = f2(q2) and opposite normals was found).",
+        )
+        coords = jnp.concatenate([q1, q2, psi[None]]) + 0 * res
+        return Config(coords, jnp.stack([c1n, c2n]))
+
+
+def _box(surface, i, clip=10.0):
+    lo, hi = surface.domain(i)
+    return (max(lo[0], -clip), max(lo[1], -clip)), (min(hi[0], clip), min(hi[1], clip))
+
+
+def _tilde(K2: Array, psi: Array) -> Array:
+    R = rot_psi(psi)
+    return R @ K2 @ R
+
+
+def _relative_curvature_bad(krel: Array) -> Array:
+    scale = jnp.max(jnp.abs(krel))
+    d = det2(krel)
+    tol = relative_curvature_tolerance(krel.dtype)
+    return ~(jnp.abs(d) > tol * scale**2) | ~(scale > 0) | ~jnp.isfinite(d)
+
+
+def _disk_fields(disk: Disk, p: Config) -> Array:
+    r = disk.radius.astype(p.coords.dtype)
+    c, s = jnp.cos(p.psi), jnp.sin(p.psi)
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    drive = jnp.stack([o, r * c, -r * s, z])
+    steer = jnp.stack([z, z, z, o])
+    return jnp.stack([drive, steer], axis=1)
+
+
+def _disk_config_from_pose(pair: ContactPair, g: Array, charts) -> Config:
+    R12, o12 = g[:3, :3], g[:3, 3]
+    # The axle is body y; the contact point is the lowest point of the rim.
+    axle = R12[:, 1]
+    ez = jnp.asarray([0.0, 0.0, 1.0], g.dtype)
+    down_body = R12.T @ (-ez)
+    u1 = jnp.arctan2(down_body[0], -down_body[2])
+    c1, t, n = pair.obj1.rim(u1)
+    point = R12 @ c1 + o12
+    x1_world = R12 @ t
+    psi = jnp.arctan2(-x1_world[1], x1_world[0])
+    err = jnp.abs(point[2]) + jnp.abs(axle[2])
+    err = eqx.error_if(
+        err,
+        err > 1e-6,
+        "config_from_pose: the disk is not upright in contact with the plane.",
+    )
+    return Config(jnp.stack([u1, point[0], point[1], psi]) + 0 * err, (0, 0))

@@ -1,0 +1,184 @@
+"""Gaussian frame and the metric, curvature and torsion forms, by autodiff.
+
+Everything is derived from one pass of nested forward-mode derivatives of the chart
+(`f`, `[f_u f_v]`, and the second derivatives together), then combined in closed form
+(MATH.md section 1). The Lie-bracket code differentiates these three more times, so
+nothing here is computed twice.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from ._custom_types import ChartIndex, Coords
+from ._misc import as_float, det2, eps, inv2, safe_norm
+from ._surface import AbstractSurface, _check_chart, _check_q
+
+
+class Geometry(eqx.Module):
+    """Local geometry of a surface at a point of one chart (MATH.md section 1).
+
+    Fields (shapes for one point):
+    - `point` (3,): `f(q)` in the body's frame.
+    - `frame` (3, 3): columns `x, y, n` of the Gaussian frame, `x = f_u/|f_u|`, `n`
+      the outward unit normal, `y = n x x`.
+    - `metric` (2, 2): `M = E [f_u f_v]`, `E = [x y]^T` (diagonal for orthogonal
+      charts: the paper's `diag(|f_u|, |f_v|)`).
+    - `curvature` (2, 2): `K = E [n_u n_v] M^-1` (symmetric; `I/r` on a sphere).
+    - `torsion` (2,): `T = y^T [x_u x_v] M^-1`.
+    - `jacobian` (3, 2): `[f_u f_v]`.
+    - `normal_scale` (): `|f_u x f_v| / max(|f_u|, |f_v|)^2`, ~0 where the chart is
+      singular.
+    """
+
+    point: Array
+    frame: Array
+    metric: Array
+    curvature: Array
+    torsion: Array
+    jacobian: Array
+    normal_scale: Array
+
+    @property
+    def gaussian_curvature(self) -> Array:
+        """`det K`, the Gaussian curvature (independent of orientation)."""
+        return det2(self.curvature)
+
+    @property
+    def mean_curvature(self) -> Array:
+        """`tr K / 2`: positive on convex bodies with the outward normal (1/r on a
+        sphere). This is minus do Carmo's H computed with the same normal."""
+        return 0.5 * (self.curvature[0, 0] + self.curvature[1, 1])
+
+    @property
+    def x(self) -> Array:
+        return self.frame[:, 0]
+
+    @property
+    def y(self) -> Array:
+        return self.frame[:, 1]
+
+    @property
+    def normal(self) -> Array:
+        return self.frame[:, 2]
+
+
+def chart_jet(surface: AbstractSurface, q: Coords, chart: ChartIndex):
+    """`(f, J, H)`: the point (3,), `J = [f_u f_v]` (3, 2) and second derivatives
+    `H[:, i, j] = d^2 f / dq_i dq_j` (3, 2, 2), from one nested forward pass."""
+    f = lambda q: surface.embed(q, chart)
+    basis = jnp.eye(2, dtype=q.dtype)
+
+    def first(q):
+        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(
+            basis
+        )
+        return jac, (val, jac)
+
+    hess, (val, jac) = jax.jacfwd(first, has_aux=True)(q)
+    return val, jac, hess
+
+
+def forms_from_jet(val, jac, hess, sign) -> Geometry:
+    """The Gaussian frame and forms from the chart's jet (MATH.md section 1)."""
+    fu, fv = jac[:, 0], jac[:, 1]
+    fuu, fuv, fvv = hess[:, 0, 0], hess[:, 0, 1], hess[:, 1, 1]
+    N = jnp.cross(fu, fv)
+    Nu = jnp.cross(fuu, fv) + jnp.cross(fu, fuv)
+    Nv = jnp.cross(fuv, fv) + jnp.cross(fu, fvv)
+    nN = safe_norm(N)
+    nN_safe = jnp.where(nN == 0, 1.0, nN)
+    nhat = N / nN_safe
+    n = sign * nhat
+    n_u = sign * (Nu - nhat * jnp.dot(nhat, Nu)) / nN_safe
+    n_v = sign * (Nv - nhat * jnp.dot(nhat, Nv)) / nN_safe
+
+    lu = safe_norm(fu)
+    lu_safe = jnp.where(lu == 0, 1.0, lu)
+    x = fu / lu_safe
+    x_u = (fuu - x * jnp.dot(x, fuu)) / lu_safe
+    x_v = (fuv - x * jnp.dot(x, fuv)) / lu_safe
+    y = jnp.cross(n, x)
+
+    E = jnp.stack([x, y])  # (2, 3)
+    M = E @ jac
+    Minv = inv2(M)
+    K = E @ jnp.stack([n_u, n_v], axis=1) @ Minv
+    T = jnp.stack([jnp.dot(y, x_u), jnp.dot(y, x_v)]) @ Minv
+    scale = jnp.maximum(lu, safe_norm(fv))
+    normal_scale = nN / jnp.where(scale == 0, 1.0, scale) ** 2
+    return Geometry(
+        point=val,
+        frame=jnp.stack([x, y, n], axis=1),
+        metric=M,
+        curvature=K,
+        torsion=T,
+        jacobian=jac,
+        normal_scale=normal_scale,
+    )
+
+
+def local_geometry(surface: AbstractSurface, q: Coords, chart: ChartIndex = 0):
+    """`geometry` without input checks: for library internals that handle singular
+    points with result codes (lifts) or already validated inputs."""
+    q = as_float(q)
+    val, jac, hess = chart_jet(surface, q, chart)
+    sign = surface.orientation_sign(chart, dtype=q.dtype)
+    return forms_from_jet(val, jac, hess, sign)
+
+
+def singular_tolerance(dtype) -> float:
+    """Charts with `|f_u x f_v| <= tol * max(|f_u|, |f_v|)^2` are singular."""
+    return 1e3 * eps(dtype)
+
+
+def geometry_status(surface, q, chart, geom: Geometry) -> Array:
+    """0 ok, 1 non-finite input, 2 outside the chart's domain, 3 singular chart."""
+    finite = jnp.all(jnp.isfinite(q))
+    inside = surface.in_domain(q, chart)
+    regular = geom.normal_scale > singular_tolerance(q.dtype)
+    regular = regular & jnp.all(jnp.isfinite(geom.curvature))
+    return jnp.where(
+        ~finite, 1, jnp.where(~inside, 2, jnp.where(~regular, 3, 0))
+    ).astype(jnp.int32)
+
+
+_GEOMETRY_MESSAGES = (
+    "",
+    "geometry: the chart coordinates q contain NaN or inf.",
+    "geometry: q is outside the domain of its chart (see surface.domain(chart)); "
+    "use surface.best_chart(q, chart) or another chart of the atlas.",
+    "geometry: the chart is singular at q (f_u x f_v = 0, e.g. a pole of the "
+    "sphere's chart 0); use another chart of the atlas (surface.best_chart).",
+)
+
+
+def geometry(
+    surface: AbstractSurface, q: Coords, chart: ChartIndex = 0, *, check: bool = True
+) -> Geometry:
+    """Gaussian frame and forms of `surface` at `q` in chart `chart`.
+
+    **Arguments:**
+    - `surface`: any `jr.AbstractSurface`.
+    - `q`: chart coordinates, shape (2,). Batch with `jax.vmap`.
+    - `chart`: chart index (Python int or traced int).
+    - `check`: raise (under jit too, via `equinox.error_if`) if `q` is non-finite,
+      outside the chart's domain, or the chart is singular there.
+
+    **Returns:** a `jr.Geometry` (MATH.md section 1).
+
+    **Example:** `jr.geometry(jr.Sphere(2.0), jnp.array([0.3, 0.1])).curvature` is
+    `I/2`.
+    """
+    if not isinstance(surface, AbstractSurface):
+        raise TypeError(
+            f"geometry: expected a jaxroll surface, got {type(surface).__name__}."
+        )
+    q = _check_q(q)
+    _check_chart(surface, chart)
+    geom = local_geometry(surface, q, chart)
+    if check:
+        status = geometry_status(surface, q, chart, geom)
+        geom = eqx.branched_error_if(geom, status != 0, status, _GEOMETRY_MESSAGES)
+    return geom

@@ -1,0 +1,76 @@
+"""Small numerical helpers shared by several modules."""
+
+import jax.numpy as jnp
+from jaxtyping import Array
+
+
+def default_float():
+    """The floating dtype JAX uses now (float64 when `jax_enable_x64` is on)."""
+    return jnp.zeros(()).dtype
+
+
+def as_float(x) -> Array:
+    """`x` as a floating array in the current default precision (keeps float dtypes)."""
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(default_float())
+    return x
+
+
+def safe_norm(x: Array, axis=-1) -> Array:
+    """Euclidean norm whose gradient is finite (zero) at x = 0: the double-where trick."""
+    sq = jnp.sum(x * x, axis=axis)
+    is_zero = sq == 0
+    safe_sq = jnp.where(is_zero, 1.0, sq)
+    return jnp.where(is_zero, 0.0, jnp.sqrt(safe_sq))
+
+
+def safe_divide(num: Array, den: Array) -> Array:
+    """num / den with den = 0 replaced by 1 (callers check degeneracy separately)."""
+    return num / jnp.where(den == 0, 1.0, den)
+
+
+def inv2(a: Array) -> Array:
+    """Inverse of a 2x2 matrix in closed form (faster than LU under nested autodiff)."""
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    adj = jnp.stack(
+        [jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])]
+    )
+    return adj / jnp.where(det == 0, 1.0, det)
+
+
+def det2(a: Array) -> Array:
+    return a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+
+
+def eps(dtype) -> float:
+    return float(jnp.finfo(dtype).eps)
+
+
+def wrap_angle(a: Array) -> Array:
+    """Angle modulo 2*pi into (-pi, pi]."""
+    return a - 2 * jnp.pi * jnp.round(a / (2 * jnp.pi))
+
+
+def rot_psi(psi: Array) -> Array:
+    """R_psi = [[cos, -sin], [-sin, -cos]] (MATH.md section 2; R_psi @ R_psi = I)."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack([jnp.stack([c, -s]), jnp.stack([-s, -c])])
+
+
+def q_psi(psi: Array) -> Array:
+    """Q(psi): [x2 y2 n2] = [x1 y1 n1] Q(psi) (MATH.md section 2)."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    z = jnp.zeros_like(c)
+    o = jnp.ones_like(c)
+    return jnp.stack(
+        [jnp.stack([c, -s, z]), jnp.stack([-s, -c, z]), jnp.stack([z, z, -o])]
+    )
+
+
+J2 = ((0.0, -1.0), (1.0, 0.0))
+
+
+def j2(dtype) -> Array:
+    """J = [[0, -1], [1, 0]] (MATH.md section 3)."""
+    return jnp.asarray(J2, dtype=dtype)

@@ -1,0 +1,534 @@
+"""Surfaces as atlases of jit-able charts.
+
+A surface is an `equinox.Module` holding its shape parameters as array fields (so they
+can be differentiated and vmapped) and a fixed number of charts `f_i: U_i -> R^3`, each
+with a box domain `U_i = (lower, upper)` and an orientation sign chosen so that the
+Gaussian frame's normal points *out* of the body (MATH.md section 1).
+
+Chart indices may be Python ints (static dispatch) or traced integer arrays
+(`jax.lax.switch`), so lifts can change chart under `jit` and `vmap`.
+"""
+
+import abc
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike
+
+from ._custom_types import ChartIndex, Coords, Point
+from ._misc import as_float, safe_norm
+
+_INF = math.inf
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_positive(name: str, value: Any, cls: str) -> None:
+    """Trace-time check of a shape parameter (skipped for tracers)."""
+    if not _is_concrete(value):
+        return
+    arr = np.asarray(value)
+    if not np.issubdtype(arr.dtype, np.number):
+        raise TypeError(f"{cls}: `{name}` must be a number, got {value!r}.")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{cls}: `{name}` must be finite, got {value!r}.")
+    if not np.all(arr > 0):
+        raise ValueError(
+            f"{cls}: `{name}` must be positive, got {value!r}. "
+            "Radii and semi-axes are lengths > 0."
+        )
+
+
+def _param(x) -> Array:
+    return as_float(x)
+
+
+def _check_chart(surface: "AbstractSurface", chart: ChartIndex) -> None:
+    if isinstance(chart, (int, np.integer)) and not isinstance(chart, bool):
+        if not 0 <= int(chart) < surface.num_charts:
+            raise ValueError(
+                f"{type(surface).__name__} has charts 0..{surface.num_charts - 1}, "
+                f"got chart={int(chart)}."
+            )
+    else:
+        chart = jnp.asarray(chart)
+        if chart.shape != () or not jnp.issubdtype(chart.dtype, jnp.integer):
+            raise TypeError(
+                "`chart` must be a Python int or a scalar integer array, got "
+                f"shape {chart.shape} and dtype {chart.dtype}."
+            )
+
+
+def _check_q(q) -> Array:
+    q = as_float(q)
+    if q.shape != (2,):
+        raise ValueError(
+            f"Chart coordinates `q` must have shape (2,), got shape {q.shape}. "
+            "Use jax.vmap for batches."
+        )
+    return q
+
+
+class AbstractSurface(eqx.Module):
+    """A surface given by an atlas of charts.
+
+    Subclasses implement `num_charts`, `domain(i)`, `orientation(i)` and
+    `_embed(q, i)` for a static chart index `i`; they may override `inverse` with a
+    closed form (the default projects a point onto a chart by Gauss-Newton).
+    """
+
+    @property
+    @abc.abstractmethod
+    def num_charts(self) -> int:
+        """Number of charts in the atlas (static)."""
+
+    @abc.abstractmethod
+    def domain(self, i: int) -> tuple[tuple[float, float], tuple[float, float]]:
+        """`((u_lo, v_lo), (u_hi, v_hi))` of chart `i`: the open box `lo < q < hi`."""
+
+    def orientation(self, i: int) -> int:
+        """+1 if `f_u x f_v` points out of the body in chart `i`, -1 if inward."""
+        return 1
+
+    @abc.abstractmethod
+    def _embed(self, q: Coords, i: int) -> Point:
+        """`f_i(q)` for a static chart index `i`."""
+
+    # ---------------------------------------------------------------- public API
+
+    def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
+        """The point `f_chart(q)` in R^3, in the body's own frame. Shape (3,)."""
+        if isinstance(chart, (int, np.integer)):
+            return self._embed(q, int(chart))
+        if self.num_charts == 1:
+            return self._embed(q, 0)
+        branches = [lambda q, i=i: self._embed(q, i) for i in range(self.num_charts)]
+        return jax.lax.switch(jnp.clip(chart, 0, self.num_charts - 1), branches, q)
+
+    def orientation_sign(self, chart: ChartIndex, dtype=None) -> Array:
+        signs = [self.orientation(i) for i in range(self.num_charts)]
+        if isinstance(chart, (int, np.integer)):
+            return jnp.asarray(signs[int(chart)], dtype=dtype)
+        return jnp.asarray(signs, dtype=dtype)[chart]
+
+    def _domain_arrays(self, chart: ChartIndex, dtype) -> tuple[Array, Array]:
+        if isinstance(chart, (int, np.integer)):
+            lo, hi = self.domain(int(chart))
+            return jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
+        los = jnp.asarray([self.domain(i)[0] for i in range(self.num_charts)], dtype)
+        his = jnp.asarray([self.domain(i)[1] for i in range(self.num_charts)], dtype)
+        return los[chart], his[chart]
+
+    def edge_distance(self, q: Coords, chart: ChartIndex = 0) -> Array:
+        """Signed distance (in chart coordinates) from `q` to the edge of the chart's
+        domain: positive inside, negative outside, `inf` for an unbounded chart."""
+        q = as_float(q)
+        lo, hi = self._domain_arrays(chart, q.dtype)
+        return jnp.min(jnp.minimum(q - lo, hi - q))
+
+    def in_domain(self, q: Coords, chart: ChartIndex = 0) -> Array:
+        return self.edge_distance(q, chart) > 0
+
+    def inverse(self, point: Point, chart: ChartIndex = 0) -> Coords:
+        """Chart coordinates `q` with `f_chart(q)` closest to `point` (exact for a point
+        on the surface inside the chart). Default: grid start + Gauss-Newton
+        (optimistix), for user atlases without a closed-form inverse."""
+        if isinstance(chart, (int, np.integer)):
+            return _project_to_chart(self, point, int(chart))
+        branches = [
+            lambda x, i=i: _project_to_chart(self, x, i) for i in range(self.num_charts)
+        ]
+        return jax.lax.switch(chart, branches, point)
+
+    def transition(self, q: Coords, src: ChartIndex, dst: ChartIndex) -> Coords:
+        """The transition map: coordinates in chart `dst` of the point `f_src(q)`."""
+        return self.inverse(self.embed(q, src), dst)
+
+    def best_chart(self, q: Coords, chart: ChartIndex) -> tuple[Array, Coords]:
+        """The chart of the atlas in which the point `f_chart(q)` is farthest from the
+        edge, and its coordinates there. Returns `(chart, q)` (int32 scalar, (2,))."""
+        q = as_float(q)
+        if self.num_charts == 1:
+            return jnp.asarray(0, jnp.int32), q
+        point = self.embed(q, chart)
+        qs = jnp.stack([self.inverse(point, i) for i in range(self.num_charts)])
+        dists = jnp.stack(
+            [self.edge_distance(qs[i], i) for i in range(self.num_charts)]
+        )
+        best = jnp.argmax(dists).astype(jnp.int32)
+        return best, qs[best]
+
+
+def _finite_box(surface: AbstractSurface, i: int, clip: float = 10.0):
+    lo, hi = surface.domain(i)
+    lo = tuple(max(x, -clip) for x in lo)
+    hi = tuple(min(x, clip) for x in hi)
+    return lo, hi
+
+
+def _project_to_chart(surface: AbstractSurface, point: Point, i: int) -> Coords:
+    """Closest point of chart `i` to `point`: best of a 9x9 grid, then Gauss-Newton."""
+    point = as_float(point)
+    dtype = point.dtype
+    (ulo, vlo), (uhi, vhi) = _finite_box(surface, i)
+    n = 9
+    us = jnp.linspace(ulo, uhi, n + 2, dtype=dtype)[1:-1]
+    vs = jnp.linspace(vlo, vhi, n + 2, dtype=dtype)[1:-1]
+    grid = jnp.stack(jnp.meshgrid(us, vs, indexing="ij"), -1).reshape(-1, 2)
+    pts = jax.vmap(lambda q: surface._embed(q, i))(grid)
+    start = grid[jnp.argmin(jnp.sum((pts - point) ** 2, -1))]
+
+    def residual(q, args):
+        return surface._embed(q, i) - point
+
+    tol = 1e-12 if dtype == jnp.float64 else 1e-6
+    sol = optx.least_squares(
+        residual,
+        optx.LevenbergMarquardt(rtol=tol, atol=tol),
+        start,
+        max_steps=64,
+        throw=False,
+    )
+    return sol.value
+
+
+# -------------------------------------------------------------------- built-ins
+
+
+def _sphere_chart(q, i, a, b, c):
+    u, v = q[0], q[1]
+    cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
+    if i == 0:  # the paper's f
+        return jnp.stack([a * cu * cv, -b * cu * sv, c * su])
+    # the paper's f-bar
+    return jnp.stack([-a * cu * cv, b * su, c * cu * sv])
+
+
+def _sphere_inverse(point, i, a, b, c):
+    x, y, z = point[0] / a, point[1] / b, point[2] / c
+    r = safe_norm(jnp.stack([x, y, z]))
+    r = jnp.where(r == 0, 1.0, r)
+    x, y, z = x / r, y / r, z / r
+    if i == 0:
+        return jnp.stack([jnp.arcsin(jnp.clip(z, -1, 1)), jnp.arctan2(-y, x)])
+    return jnp.stack([jnp.arcsin(jnp.clip(y, -1, 1)), jnp.arctan2(z, -x)])
+
+
+_SPHERE_DOMAIN = ((-math.pi / 2, -math.pi), (math.pi / 2, math.pi))
+
+
+class Sphere(AbstractSurface):
+    """Sphere of radius `radius` with the paper's two charts (MATH.md section 1).
+
+    Chart 0: `f(u, v) = (r cos u cos v, -r cos u sin v, r sin u)`.
+    Chart 1: `f-bar(u, v) = (-r cos u cos v, r sin u, r cos u sin v)`.
+    Both on `-pi/2 < u < pi/2`, `-pi < v < pi`. In chart 1 `f_u x f_v` points into
+    the ball, so its Gaussian normal is `-(f_u x f_v)/|f_u x f_v|` (outward), which
+    makes its metric `M = [[r, 0], [0, -r cos u]]`.
+    """
+
+    radius: Array
+
+    def __init__(self, radius: ArrayLike = 1.0):
+        _check_positive("radius", radius, "Sphere")
+        self.radius = _param(radius)
+
+    @property
+    def num_charts(self) -> int:
+        return 2
+
+    def domain(self, i):
+        return _SPHERE_DOMAIN
+
+    def orientation(self, i):
+        return 1 if i == 0 else -1
+
+    def _embed(self, q, i):
+        r = self.radius.astype(q.dtype)
+        return _sphere_chart(q, i, r, r, r)
+
+    def inverse(self, point, chart=0):
+        r = self.radius.astype(as_float(point).dtype)
+        return _chart_switch(
+            self, chart, lambda i, x: _sphere_inverse(x, i, r, r, r), point
+        )
+
+
+class Ellipsoid(AbstractSurface):
+    """Ellipsoid `x^2/a^2 + y^2/b^2 + z^2/c^2 = 1` with two charts built like the
+    sphere's: chart 0 `(a cos u cos v, -b cos u sin v, c sin u)`, chart 1
+    `(-a cos u cos v, b sin u, c cos u sin v)` (normal flipped to point outward).
+    The paper's football (Example 2.2) is `Ellipsoid(1, 1, c)`."""
+
+    a: Array
+    b: Array
+    c: Array
+
+    def __init__(self, a: ArrayLike = 1.0, b: ArrayLike = 1.0, c: ArrayLike = 1.0):
+        for name, val in (("a", a), ("b", b), ("c", c)):
+            _check_positive(name, val, "Ellipsoid")
+        self.a, self.b, self.c = _param(a), _param(b), _param(c)
+
+    @property
+    def num_charts(self) -> int:
+        return 2
+
+    def domain(self, i):
+        return _SPHERE_DOMAIN
+
+    def orientation(self, i):
+        return 1 if i == 0 else -1
+
+    def _axes(self, dtype):
+        return self.a.astype(dtype), self.b.astype(dtype), self.c.astype(dtype)
+
+    def _embed(self, q, i):
+        return _sphere_chart(q, i, *self._axes(q.dtype))
+
+    def inverse(self, point, chart=0):
+        axes = self._axes(as_float(point).dtype)
+        return _chart_switch(
+            self, chart, lambda i, x: _sphere_inverse(x, i, *axes), point
+        )
+
+
+class Plane(AbstractSurface):
+    """The plane z = 0 with chart `(u, v) -> (u, v, 0)` on all of R^2, normal +z."""
+
+    @property
+    def num_charts(self) -> int:
+        return 1
+
+    def domain(self, i):
+        return ((-_INF, -_INF), (_INF, _INF))
+
+    def _embed(self, q, i):
+        return jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
+
+    def inverse(self, point, chart=0):
+        return as_float(point)[:2]
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+class Torus(AbstractSurface):
+    """Torus of tube radius `r` around a circle of radius `R` (R > r > 0) in the xy
+    plane: chart 0 `((R + r cos v) cos u, (R + r cos v) sin u, r sin v)` on
+    `(-pi, pi)^2`; chart 1 is chart 0 shifted by pi in u and v."""
+
+    R: Array
+    r: Array
+
+    def __init__(self, R: ArrayLike = 2.0, r: ArrayLike = 1.0):
+        _check_positive("R", R, "Torus")
+        _check_positive("r", r, "Torus")
+        if _is_concrete(R) and _is_concrete(r) and not np.all(np.asarray(R) > r):
+            raise ValueError(
+                f"Torus: need R > r for a smooth torus, got R={R!r}, r={r!r}."
+            )
+        self.R, self.r = _param(R), _param(r)
+
+    @property
+    def num_charts(self) -> int:
+        return 2
+
+    def domain(self, i):
+        return ((-math.pi, -math.pi), (math.pi, math.pi))
+
+    def _embed(self, q, i):
+        R, r = self.R.astype(q.dtype), self.r.astype(q.dtype)
+        u, v = q[0] + i * jnp.pi, q[1] + i * jnp.pi
+        w = R + r * jnp.cos(v)
+        return jnp.stack([w * jnp.cos(u), w * jnp.sin(u), r * jnp.sin(v)])
+
+    def inverse(self, point, chart=0):
+        point = as_float(point)
+        R = self.R.astype(point.dtype)
+
+        def inv(i, x):
+            rho = safe_norm(x[:2])
+            u = jnp.arctan2(x[1], x[0])
+            v = jnp.arctan2(x[2], rho - R)
+            return jnp.stack([_wrap(u - i * jnp.pi), _wrap(v - i * jnp.pi)])
+
+        return _chart_switch(self, chart, inv, point)
+
+
+class Cylinder(AbstractSurface):
+    """Infinite circular cylinder of radius `radius` about the z axis: chart 0
+    `(r cos u, r sin u, v)` on `-pi < u < pi`, `v` in R; chart 1 shifted by pi in u."""
+
+    radius: Array
+
+    def __init__(self, radius: ArrayLike = 1.0):
+        _check_positive("radius", radius, "Cylinder")
+        self.radius = _param(radius)
+
+    @property
+    def num_charts(self) -> int:
+        return 2
+
+    def domain(self, i):
+        return ((-math.pi, -_INF), (math.pi, _INF))
+
+    def _embed(self, q, i):
+        r = self.radius.astype(q.dtype)
+        u = q[0] + i * jnp.pi
+        return jnp.stack([r * jnp.cos(u), r * jnp.sin(u), q[1]])
+
+    def inverse(self, point, chart=0):
+        def inv(i, x):
+            return jnp.stack([_wrap(jnp.arctan2(x[1], x[0]) - i * jnp.pi), x[2]])
+
+        return _chart_switch(self, chart, inv, as_float(point))
+
+
+def _chart_switch(surface, chart, fn: Callable, x):
+    if isinstance(chart, (int, np.integer)):
+        return fn(int(chart), x)
+    branches = [lambda x, i=i: fn(i, x) for i in range(surface.num_charts)]
+    return jax.lax.switch(chart, branches, x)
+
+
+# ---------------------------------------------------------------- user surfaces
+
+
+def _check_bounds(lower, upper, cls):
+    lo = tuple(float(x) for x in np.asarray(lower, dtype=float).reshape(-1))
+    hi = tuple(float(x) for x in np.asarray(upper, dtype=float).reshape(-1))
+    if len(lo) != 2 or len(hi) != 2:
+        raise ValueError(f"{cls}: `lower` and `upper` must have 2 entries each.")
+    if any(math.isnan(x) for x in lo + hi) or not all(a < b for a, b in zip(lo, hi)):
+        raise ValueError(
+            f"{cls}: need lower < upper in both coordinates, got lower={lo}, "
+            f"upper={hi}."
+        )
+    return lo, hi
+
+
+class ParametricSurface(AbstractSurface):
+    """A one-chart surface from any jit-able user function.
+
+    `fn(q)` (or `fn(q, params)` when `params` is given) maps `q` of shape (2,) to a
+    point of shape (3,), on the open box `lower < q < upper`. `params` is a pytree of
+    arrays (differentiable, vmappable). If `f_u x f_v` points into the body, pass
+    `flip_normal=True`. An optional `inverse(point) -> q` gives a closed-form
+    projection; otherwise `inverse`/transition maps use Gauss-Newton.
+
+    **Example:** a paraboloid cap
+    `jr.ParametricSurface(lambda q: jnp.stack([q[0], q[1], q[0]**2 + q[1]**2/2]),
+    (-1, -1), (1, 1))`.
+    """
+
+    fn: Callable = eqx.field(static=True)
+    params: Any
+    lower: tuple[float, float] = eqx.field(static=True)
+    upper: tuple[float, float] = eqx.field(static=True)
+    flip_normal: bool = eqx.field(static=True)
+    inverse_fn: Callable | None = eqx.field(static=True)
+
+    def __init__(
+        self,
+        fn: Callable,
+        lower: Sequence[float] = (-_INF, -_INF),
+        upper: Sequence[float] = (_INF, _INF),
+        params: Any = None,
+        *,
+        flip_normal: bool = False,
+        inverse: Callable | None = None,
+    ):
+        if not callable(fn):
+            raise TypeError(f"ParametricSurface: `fn` must be callable, got {fn!r}.")
+        self.fn = fn
+        self.params = jax.tree_util.tree_map(_param, params)
+        self.lower, self.upper = _check_bounds(lower, upper, "ParametricSurface")
+        self.flip_normal = bool(flip_normal)
+        self.inverse_fn = inverse
+        _check_user_fn(self)
+
+    @property
+    def num_charts(self) -> int:
+        return 1
+
+    def domain(self, i):
+        return self.lower, self.upper
+
+    def orientation(self, i):
+        return -1 if self.flip_normal else 1
+
+    def _embed(self, q, i):
+        if self.params is None:
+            return self.fn(q)
+        return self.fn(q, self.params)
+
+    def inverse(self, point, chart=0):
+        if self.inverse_fn is not None:
+            return as_float(self.inverse_fn(point))
+        return super().inverse(point, chart)
+
+
+def _check_user_fn(surf: ParametricSurface) -> None:
+    q = jnp.zeros(2)
+    try:
+        out = jax.eval_shape(lambda q: surf._embed(q, 0), q)
+    except Exception as e:  # noqa: BLE001 - re-raised with context
+        raise TypeError(
+            "ParametricSurface: the surface function could not be traced by JAX with "
+            f"q of shape (2,): {type(e).__name__}: {e}. Write it with jax.numpy "
+            "operations only (no Python `if` on values, no numpy/math calls on q)."
+        ) from e
+    if not hasattr(out, "shape") or out.shape != (3,):
+        shape = getattr(out, "shape", type(out).__name__)
+        raise ValueError(
+            "ParametricSurface: the surface function must return a point of shape "
+            f"(3,), got {shape}. Return jnp.stack([x, y, z])."
+        )
+
+
+class Atlas(AbstractSurface):
+    """A surface covered by several one-chart surfaces that parametrise the same body.
+
+    Transition maps are computed by the library (the charts' `inverse`, Gauss-Newton
+    on the embedding when no closed form is given). All charts must be oriented
+    outward (pass `flip_normal=True` to those whose `f_u x f_v` points inward).
+    """
+
+    charts: tuple[AbstractSurface, ...]
+
+    def __init__(self, charts: Sequence[AbstractSurface]):
+        charts = tuple(charts)
+        if not charts:
+            raise ValueError("Atlas: needs at least one chart.")
+        for c in charts:
+            if not isinstance(c, AbstractSurface) or c.num_charts != 1:
+                raise TypeError(
+                    "Atlas: every chart must be a one-chart surface such as "
+                    f"jr.ParametricSurface, got {type(c).__name__}."
+                )
+        self.charts = charts
+
+    @property
+    def num_charts(self) -> int:
+        return len(self.charts)
+
+    def domain(self, i):
+        return self.charts[i].domain(0)
+
+    def orientation(self, i):
+        return self.charts[i].orientation(0)
+
+    def _embed(self, q, i):
+        return self.charts[i]._embed(q, 0)
+
+    def inverse(self, point, chart=0):
+        return _chart_switch(self, chart, lambda i, x: self.charts[i].inverse(x), point)
