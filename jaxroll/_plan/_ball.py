@@ -1,0 +1,161 @@
+"""Algorithm 4.1 for a ball of radius r rolling on the plane (MATH.md section 7).
+
+For the ball, the lift of a straight plane segment of length s in direction d is a
+rotation of the ball by s/r about the horizontal axis `e_z x d` (Proposition 4.1 in
+closed form), so the lift of a plane polygon is a product of rotations: exact and
+cheap, which is what the aiming of Step 2 and the holonomy-matching search of Step 3
+use. The plan's trajectory is then integrated with `jr.lift` and checked.
+
+Orientation state: `R` (3, 3) maps ball body coordinates to plane coordinates (the
+rotation block of `pair.pose`); the contact point on the ball is `R^T (0, 0, -r)`.
+"""
+
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array
+
+from .._geometry import local_geometry
+from .._misc import safe_norm
+
+HALF_PI = jnp.pi / 2
+
+
+def rodrigues(axis: Array, angle: Array) -> Array:
+    """Rotation by `angle` about the unit vector `axis` (3,)."""
+    k = jnp.array(
+        [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]],
+        dtype=axis.dtype,
+    )
+    eye = jnp.eye(3, dtype=axis.dtype)
+    return eye + jnp.sin(angle) * k + (1 - jnp.cos(angle)) * (k @ k)
+
+
+def roll_segment(R: Array, a: Array, b: Array, radius: Array) -> Array:
+    """Orientation after rolling the ball straight along the plane from `a` to `b`."""
+    d = jnp.concatenate([b - a, jnp.zeros((1,), a.dtype)])
+    s = safe_norm(d)
+    axis = jnp.cross(jnp.array([0.0, 0.0, 1.0], a.dtype), d)
+    axis = axis / jnp.where(s == 0, 1.0, s)
+    return rodrigues(axis, s / radius) @ R
+
+
+def roll_polygon(R: Array, vertices: Array, radius: Array) -> Array:
+    """Orientation after rolling along the polyline `vertices` (V, 2)."""
+
+    def body(R, ab):
+        return roll_segment(R, ab[0], ab[1], radius), None
+
+    pairs = jnp.stack([vertices[:-1], vertices[1:]], axis=1)
+    R, _ = jax.lax.scan(body, R, pairs)
+    return R
+
+
+def step2b_x(l: Array) -> Array:
+    """The unique root in (0, pi/2] of `2x - 2 arctan(2x/pi) = l` (Step 2B), for
+    `0 <= l <= pi/2` (x = pi/2 at l = pi/2: the polygon becomes Lemma 4.1's square).
+    Solved by bisection (optimistix); differentiable in `l` (implicit function)."""
+    l = jnp.clip(l, 0.0, HALF_PI)
+
+    def fn(x, l):
+        return 2 * x - 2 * jnp.arctan(2 * x / jnp.pi) - l
+
+    # f is increasing and convex on [0, pi/2] with f(pi/2) >= 0, so Newton's method
+    # from the right end converges monotonically.
+    tol = 1e-14 if l.dtype == jnp.float64 else 1e-6
+    sol = optx.root_find(
+        fn,
+        optx.Newton(rtol=tol, atol=tol),
+        HALF_PI * jnp.ones_like(l),
+        args=l,
+        max_steps=100,
+        throw=False,
+    )
+    return sol.value
+
+
+def step2b_polygon(l: Array, radius: Array) -> Array:
+    """The plane polygon A(0,0) -> B(x,0) -> C(x, pi/2) -> D -> A of Step 2B, D the
+    mirror image of B in the line AC, scaled by the radius: moves the contact point
+    on the ball by `l` (radians of arc). Shape (5, 2)."""
+    x = step2b_x(l)
+    h = HALF_PI * jnp.ones_like(x)
+    A = jnp.zeros(2, l.dtype)
+    B = jnp.stack([x, jnp.zeros_like(x)])
+    C = jnp.stack([x, h])
+    cc = jnp.dot(C, C)
+    D = 2 * jnp.dot(B, C) / jnp.where(cc == 0, 1.0, cc) * C - B
+    return radius * jnp.stack([A, B, C, D, A])
+
+
+def contact_body_point(R: Array) -> Array:
+    """Unit vector (ball body frame) of the contact point for orientation `R`."""
+    return R.T @ jnp.array([0.0, 0.0, -1.0], R.dtype)
+
+
+def aim_polygon(
+    R: Array, polygon: Array, target: Array, radius: Array, start: Array
+) -> Array:
+    """Rotate `polygon` (starting at the origin) about its start and translate it to
+    `start` so that rolling along it takes the contact point (unit body vector) to
+    `target`, which must be at the polygon's arc distance from the current point.
+
+    Rotating a plane path by beta about the contact point conjugates its rotation by
+    Rz(beta), so the world direction of the new contact point turns by beta."""
+    w0 = contact_body_point(roll_polygon(jnp.eye(3, dtype=R.dtype), polygon, radius))
+    t = R @ target
+    beta = jnp.arctan2(t[1], t[0]) - jnp.arctan2(w0[1], w0[0])
+    c, s = jnp.cos(beta), jnp.sin(beta)
+    rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+    return polygon @ rot.T + start
+
+
+def toward(b: Array, bf: Array, angle: Array) -> Array:
+    """The point at arc `angle` from unit vector `b` on the great circle to `bf`
+    (any great circle when `bf = -b`)."""
+    t = bf - jnp.dot(b, bf) * b
+    nt = safe_norm(t)
+    # Antipodal target: any perpendicular direction will do.
+    e = jnp.eye(3, dtype=b.dtype)[jnp.argmin(jnp.abs(b))]
+    alt = e - jnp.dot(b, e) * b
+    t = jnp.where(nt > 1e-12, t / jnp.where(nt == 0, 1.0, nt), alt / safe_norm(alt))
+    return jnp.cos(angle) * b + jnp.sin(angle) * t
+
+
+def loop_holonomy(s: Array, radius: Array) -> Array:
+    """delta psi of the Step 3 loop of signed parameter `s` in [-pi/2, pi/2]
+    (`l = |s|`, mirrored for `s < 0`): an odd, increasing function from -pi to pi."""
+    R0 = jnp.eye(3, dtype=s.dtype)
+    verts = step3_loop(R0, jnp.abs(s), s, radius, jnp.zeros(2, s.dtype))
+    R2 = roll_polygon(R0, verts, radius)
+    M = R2 @ R0.T
+    return -jnp.arctan2(M[1, 0], M[0, 0])
+
+
+def step3_loop(R: Array, l: Array, sign: Array, radius: Array, start: Array):
+    """The Step 3 loop: the Step 2B polygon of parameter `l` (mirrored when
+    `sign < 0`), then the same polygon aimed back at the start point. Its plane trace
+    and its trace on the ball are closed; its holonomy runs from 0 (l = 0) to pi
+    (l = pi/2, two Lemma 4.1 squares) with the sign of `sign`. Shape (9, 2)."""
+    P = step2b_polygon(l, radius)
+    P = P * jnp.stack([jnp.ones_like(sign), jnp.where(sign < 0, -1.0, 1.0)])
+    b0 = contact_body_point(R)
+    first = P + start
+    R1 = roll_polygon(R, first, radius)
+    second = aim_polygon(R1, P, b0, radius, start)
+    return jnp.concatenate([first, second[1:]], axis=0)
+
+
+def config_from_orientation(pair, R: Array, centre_xy: Array, chart_hint=None):
+    """Configuration (coords (5,), charts (2,)) of the ball with orientation `R` whose
+    contact point on the plane is `centre_xy`."""
+    sphere = pair.obj1
+    radius = sphere.radius.astype(R.dtype)
+    b = contact_body_point(R) * radius
+    q0 = sphere.inverse(b, 0)
+    chart, q1 = sphere.best_chart(q0, 0)
+    F1 = local_geometry(sphere, q1, chart).frame
+    Qm = (R @ F1).T  # F2 = I for the plane
+    psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
+    coords = jnp.concatenate([q1, centre_xy, psi[None]])
+    return coords, jnp.stack([chart, jnp.asarray(0, jnp.int32)])

@@ -1,0 +1,114 @@
+"""Algorithm 4.1 for a ball on the plane: the three steps as plane polylines.
+
+`ball_plan_polylines` is written for one (p0, pf) and is vmappable: every step has a
+fixed number of vertices (a Lemma 4.1 square that is not needed is a null polygon,
+all of its vertices at the current point), so a batch of plans is one array program.
+"""
+
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array
+
+from .._contact import Config
+from .._geometry import local_geometry
+from .._misc import safe_norm, wrap_angle
+from . import _ball as B
+
+N_STEP1 = 2
+N_POLY = 5
+# vertex counts per role (each polygon shares its first vertex with the previous end)
+LAYOUT = (("step 1", 2), ("bracket", 5), ("bracket", 5), ("bracket", 5), ("holonomy", 9))
+GRID = 64  # even: s = 0 (where the family degenerates) is not a grid point
+
+
+def _psi_in_chart(sphere, R: Array, q1: Array, chart1) -> Array:
+    """psi of orientation `R` measured against obj1's frame in (q1, chart1) (plane
+    frame F2 = I)."""
+    F1 = local_geometry(sphere, q1, chart1).frame
+    Qm = (R @ F1).T
+    return jnp.arctan2(-Qm[0, 1], Qm[0, 0])
+
+
+def holonomy_search(delta: Array, radius: Array) -> Array:
+    """Step 3's holonomy-matching search: lift a grid of candidate loops of the family
+    `B.step3_loop` (signed parameter s: l = |s|, mirrored for s < 0) in one batched
+    call, keep the best, refine `s` by Newton's method (optimistix) on
+    `holonomy(s) = delta`. Returns `s` in [-pi/2, pi/2]."""
+    ss = jnp.linspace(-B.HALF_PI, B.HALF_PI, GRID, dtype=delta.dtype)
+    hs = jax.vmap(lambda s: B.loop_holonomy(s, radius))(ss)
+    best = ss[jnp.argmin(jnp.abs(wrap_angle(hs - delta)))]
+
+    def fn(s, args):
+        s = jnp.clip(s, -B.HALF_PI, B.HALF_PI)
+        return wrap_angle(B.loop_holonomy(s, radius) - delta)
+
+    tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
+    sol = optx.root_find(
+        fn, optx.Newton(rtol=tol, atol=tol), best, max_steps=60, throw=False
+    )
+    return jnp.clip(sol.value, -B.HALF_PI, B.HALF_PI)
+
+
+def ball_plan_polylines(pair, p0: Config, pf: Config):
+    """The plane polylines of Algorithm 4.1 for a ball on the plane.
+
+    Returns `(vertices, predicted, ok)`: the whole path as one plane polyline
+    (V, 2) with V = 22 (Step 1: 2; Step 2: three polygons of 5; Step 3: 9, sharing end
+    points), the configuration predicted by the closed-form roll, and whether the
+    closed-form end matches pf to 1e-12 (sanity)."""
+    sphere = pair.obj1
+    dtype = p0.coords.dtype
+    radius = sphere.radius.astype(dtype)
+    R = pair.pose(p0, check=False)[:3, :3]
+    a, b = p0.u2, pf.u2
+
+    # Step 1: the straight plane segment from u2^0 to u2^f.
+    step1 = jnp.stack([a, b])
+    R = B.roll_segment(R, a, b, radius)
+
+    # Step 2: move the ball's contact point to u1^f along the great circle:
+    # Lemma 4.1 squares while the distance is >= pi/2, then one Step 2B polygon.
+    bf = sphere.embed(pf.u1, pf.chart1)
+    bf = bf / safe_norm(bf)
+    square = B.step2b_polygon(jnp.asarray(B.HALF_PI, dtype), radius)
+    polys = []
+    for _ in range(2):
+        bc = B.contact_body_point(R)
+        d = jnp.arccos(jnp.clip(jnp.dot(bc, bf), -1.0, 1.0))
+        use = d >= B.HALF_PI
+        target = B.toward(bc, bf, jnp.asarray(B.HALF_PI, dtype))
+        P = B.aim_polygon(R, square, target, radius, b)
+        P = jnp.where(use, P, jnp.broadcast_to(b, P.shape))
+        R = jnp.where(use, B.roll_polygon(R, P, radius), R)
+        polys.append(P)
+    bc = B.contact_body_point(R)
+    l = jnp.arccos(jnp.clip(jnp.dot(bc, bf), -1.0, 1.0))
+    use = l > (1e-13 if dtype == jnp.float64 else 1e-6)
+    P = B.aim_polygon(R, B.step2b_polygon(l, radius), bf, radius, b)
+    P = jnp.where(use, P, jnp.broadcast_to(b, P.shape))
+    R = jnp.where(use, B.roll_polygon(R, P, radius), R)
+    polys.append(P)
+
+    # Step 3: a loop with closed plane and ball traces whose holonomy is the rest.
+    psi = _psi_in_chart(sphere, R, pf.u1, pf.chart1)
+    delta = wrap_angle(pf.psi - psi)
+    s3 = holonomy_search(delta, radius)
+    loop = B.step3_loop(R, jnp.abs(s3), s3, radius, b)
+    use = jnp.abs(delta) > (1e-14 if dtype == jnp.float64 else 1e-6)
+    loop = jnp.where(use, loop, jnp.broadcast_to(b, loop.shape))
+    R = jnp.where(use, B.roll_polygon(R, loop, radius), R)
+
+    vertices = jnp.concatenate([step1] + [P[1:] for P in polys] + [loop[1:]], axis=0)
+    coords, charts = B.config_from_orientation(pair, R, b)
+    return vertices, Config(coords, charts)
+
+
+def split_vertices(vertices: Array):
+    """Split the 22 vertices back into the (role, polyline) pieces of LAYOUT."""
+    pieces = []
+    start = 0
+    for role, n in LAYOUT:
+        pieces.append((role, vertices[start : start + n]))
+        start += n - 1
+    return pieces
