@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from ._custom_types import ChartIndex, Coords
-from ._misc import as_float, det2, eps, inv2, safe_norm
+from ._misc import as_float, eps, inv2, safe_norm
 from ._surface import AbstractSurface, _check_chart, _check_q
 
 
@@ -40,28 +40,32 @@ class Geometry(eqx.Module):
     jacobian: Array
     normal_scale: Array
 
+    # The properties index from the end, so they also hold for a Geometry returned
+    # by `jax.vmap(jr.geometry)` (leading batch axes).
+
     @property
     def gaussian_curvature(self) -> Array:
         """`det K`, the Gaussian curvature (independent of orientation)."""
-        return det2(self.curvature)
+        K = self.curvature
+        return K[..., 0, 0] * K[..., 1, 1] - K[..., 0, 1] * K[..., 1, 0]
 
     @property
     def mean_curvature(self) -> Array:
         """`tr K / 2`: positive on convex bodies with the outward normal (1/r on a
         sphere). This is minus do Carmo's H computed with the same normal."""
-        return 0.5 * (self.curvature[0, 0] + self.curvature[1, 1])
+        return 0.5 * (self.curvature[..., 0, 0] + self.curvature[..., 1, 1])
 
     @property
     def x(self) -> Array:
-        return self.frame[:, 0]
+        return self.frame[..., :, 0]
 
     @property
     def y(self) -> Array:
-        return self.frame[:, 1]
+        return self.frame[..., :, 1]
 
     @property
     def normal(self) -> Array:
-        return self.frame[:, 2]
+        return self.frame[..., :, 2]
 
 
 def chart_jet(surface: AbstractSurface, q: Coords, chart: ChartIndex):
@@ -71,9 +75,7 @@ def chart_jet(surface: AbstractSurface, q: Coords, chart: ChartIndex):
     basis = jnp.eye(2, dtype=q.dtype)
 
     def first(q):
-        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(
-            basis
-        )
+        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(basis)
         return jac, (val, jac)
 
     hess, (val, jac) = jax.jacfwd(first, has_aux=True)(q)
@@ -137,11 +139,15 @@ def geometry_status(surface, q, chart, geom: Geometry) -> Array:
     """0 ok, 1 non-finite input, 2 outside the chart's domain, 3 singular chart."""
     finite = jnp.all(jnp.isfinite(q))
     inside = surface.in_domain(q, chart)
-    regular = geom.normal_scale > singular_tolerance(q.dtype)
-    regular = regular & jnp.all(jnp.isfinite(geom.curvature))
-    return jnp.where(
-        ~finite, 1, jnp.where(~inside, 2, jnp.where(~regular, 3, 0))
-    ).astype(jnp.int32)
+    # A degenerate f_u x f_v is reported before the domain test: a sphere's pole lies
+    # on the edge of chart 0, and "singular" is the more useful cause there.
+    degenerate = ~(geom.normal_scale > singular_tolerance(q.dtype))
+    nonfinite = ~jnp.all(jnp.isfinite(geom.curvature))
+    status = jnp.where(nonfinite, 3, 0)
+    status = jnp.where(~inside, 2, status)
+    status = jnp.where(degenerate, 3, status)
+    status = jnp.where(~finite, 1, status)
+    return status.astype(jnp.int32)
 
 
 _GEOMETRY_MESSAGES = (

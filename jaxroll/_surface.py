@@ -106,6 +106,7 @@ class AbstractSurface(eqx.Module):
 
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
         """The point `f_chart(q)` in R^3, in the body's own frame. Shape (3,)."""
+        _check_chart(self, chart)
         if isinstance(chart, (int, np.integer)):
             return self._embed(q, int(chart))
         if self.num_charts == 1:
@@ -130,6 +131,7 @@ class AbstractSurface(eqx.Module):
     def edge_distance(self, q: Coords, chart: ChartIndex = 0) -> Array:
         """Signed distance (in chart coordinates) from `q` to the edge of the chart's
         domain: positive inside, negative outside, `inf` for an unbounded chart."""
+        _check_chart(self, chart)
         q = as_float(q)
         lo, hi = self._domain_arrays(chart, q.dtype)
         return jnp.min(jnp.minimum(q - lo, hi - q))
@@ -141,6 +143,7 @@ class AbstractSurface(eqx.Module):
         """Chart coordinates `q` with `f_chart(q)` closest to `point` (exact for a point
         on the surface inside the chart). Default: grid start + Gauss-Newton
         (optimistix), for user atlases without a closed-form inverse."""
+        _check_chart(self, chart)
         if isinstance(chart, (int, np.integer)):
             return _project_to_chart(self, point, int(chart))
         branches = [
@@ -150,11 +153,14 @@ class AbstractSurface(eqx.Module):
 
     def transition(self, q: Coords, src: ChartIndex, dst: ChartIndex) -> Coords:
         """The transition map: coordinates in chart `dst` of the point `f_src(q)`."""
+        _check_chart(self, src)
+        _check_chart(self, dst)
         return self.inverse(self.embed(q, src), dst)
 
     def best_chart(self, q: Coords, chart: ChartIndex) -> tuple[Array, Coords]:
         """The chart of the atlas in which the point `f_chart(q)` is farthest from the
         edge, and its coordinates there. Returns `(chart, q)` (int32 scalar, (2,))."""
+        _check_chart(self, chart)
         q = as_float(q)
         if self.num_charts == 1:
             return jnp.asarray(0, jnp.int32), q
@@ -184,7 +190,7 @@ def _project_to_chart(surface: AbstractSurface, point: Point, i: int) -> Coords:
     vs = jnp.linspace(vlo, vhi, n + 2, dtype=dtype)[1:-1]
     grid = jnp.stack(jnp.meshgrid(us, vs, indexing="ij"), -1).reshape(-1, 2)
     pts = jax.vmap(lambda q: surface._embed(q, i))(grid)
-    start = grid[jnp.argmin(jnp.sum((pts - point) ** 2, -1))]
+    start = grid[jnp.argmin(jnp.sum((pts - point[None, :]) ** 2, -1))]
 
     def residual(q, args):
         return surface._embed(q, i) - point
@@ -321,10 +327,18 @@ def _wrap(a):
     return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
+# Chart i of the torus is chart 0 with (u, v) shifted by _TORUS_SHIFTS[i]. Charts 0
+# and 1 alone miss the two points (pi, 0) and (0, pi) of chart 0 (where a seam of
+# each meets); chart 2 covers them, and every point is then at least pi/4 from the
+# edge of some chart.
+_TORUS_SHIFTS = ((0.0, 0.0), (math.pi, math.pi), (math.pi / 2, math.pi / 2))
+
+
 class Torus(AbstractSurface):
     """Torus of tube radius `r` around a circle of radius `R` (R > r > 0) in the xy
     plane: chart 0 `((R + r cos v) cos u, (R + r cos v) sin u, r sin v)` on
-    `(-pi, pi)^2`; chart 1 is chart 0 shifted by pi in u and v."""
+    `(-pi, pi)^2`; chart 1 is chart 0 shifted by pi in u and v, chart 2 by pi/2 in
+    u and v (charts 0 and 1 alone leave two points uncovered)."""
 
     R: Array
     r: Array
@@ -340,14 +354,15 @@ class Torus(AbstractSurface):
 
     @property
     def num_charts(self) -> int:
-        return 2
+        return 3
 
     def domain(self, i):
         return ((-math.pi, -math.pi), (math.pi, math.pi))
 
     def _embed(self, q, i):
         R, r = self.R.astype(q.dtype), self.r.astype(q.dtype)
-        u, v = q[0] + i * jnp.pi, q[1] + i * jnp.pi
+        du, dv = _TORUS_SHIFTS[i]
+        u, v = q[0] + du, q[1] + dv
         w = R + r * jnp.cos(v)
         return jnp.stack([w * jnp.cos(u), w * jnp.sin(u), r * jnp.sin(v)])
 
@@ -359,7 +374,8 @@ class Torus(AbstractSurface):
             rho = safe_norm(x[:2])
             u = jnp.arctan2(x[1], x[0])
             v = jnp.arctan2(x[2], rho - R)
-            return jnp.stack([_wrap(u - i * jnp.pi), _wrap(v - i * jnp.pi)])
+            du, dv = _TORUS_SHIFTS[i]
+            return jnp.stack([_wrap(u - du), _wrap(v - dv)])
 
         return _chart_switch(self, chart, inv, point)
 
@@ -408,7 +424,9 @@ def _check_bounds(lower, upper, cls):
     hi = tuple(float(x) for x in np.asarray(upper, dtype=float).reshape(-1))
     if len(lo) != 2 or len(hi) != 2:
         raise ValueError(f"{cls}: `lower` and `upper` must have 2 entries each.")
-    if any(math.isnan(x) for x in lo + hi) or not all(a < b for a, b in zip(lo, hi)):
+    if any(math.isnan(x) for x in lo + hi) or not all(
+        a < b for a, b in zip(lo, hi, strict=True)
+    ):
         raise ValueError(
             f"{cls}: need lower < upper in both coordinates, got lower={lo}, "
             f"upper={hi}."
