@@ -18,7 +18,13 @@ from . import _ball as B
 N_STEP1 = 2
 N_POLY = 5
 # vertex counts per role (each polygon shares its first vertex with the previous end)
-LAYOUT = (("step 1", 2), ("bracket", 5), ("bracket", 5), ("bracket", 5), ("holonomy", 9))
+LAYOUT = (
+    ("step 1", 2),
+    ("bracket", 5),
+    ("bracket", 5),
+    ("bracket", 5),
+    ("holonomy", 9),
+)
 GRID = 64  # even: s = 0 (where the family degenerates) is not a grid point
 
 

@@ -21,6 +21,7 @@ import optimistix as optx
 from jaxtyping import Array
 
 from .._contact import Config, ContactPair, as_config
+from .._geometry import local_geometry
 from .._misc import safe_norm
 from .._results import RESULTS
 from .._surface import Plane, Sphere
@@ -82,7 +83,9 @@ def _validate(pair: ContactPair, p, name: str) -> Config:
             3: "a chart is singular at its contact point; use another chart",
             4: "the relative curvature is singular there",
         }
-        raise ValueError(f"plan: `{name}`: {msgs.get(status, 'invalid configuration')}.")
+        raise ValueError(
+            f"plan: `{name}`: {msgs.get(status, 'invalid configuration')}."
+        )
     return p
 
 
@@ -117,7 +120,8 @@ def _ball_plan(pair, p0, pf, *, rtol, atol, tol, n_save, max_steps, **_):
     vertices, _predicted = ball_plan_polylines(pair, p0, pf)
     curves = _curves()
     segments = tuple(
-        Segment(role, curves.Polyline(v), "obj2") for role, v in split_vertices(vertices)
+        Segment(role, curves.Polyline(v), "obj2")
+        for role, v in split_vertices(vertices)
     )
     traj = _lift(
         pair,
@@ -183,28 +187,29 @@ def _options(dtype, kwargs):
 
 
 def _pose_residual(pair, p, pf_point, pf_rot):
-    """Smooth chart-free residual (6,): obj1 contact point minus target's, and the
-    skew part of the relative rotation (zero at the target; LM never sits at the
-    spurious zero at angle pi since the final error is checked too)."""
+    """Smooth chart-free residual (7,): obj1's contact point minus the target's (in
+    obj1's body frame), the skew part of the relative rotation `D = R R_f^T` and
+    `(tr D - 3) / 2`. Zero exactly at the target (the skew part alone would also
+    vanish at rotations by pi)."""
     F1, c1, F2, c2 = pair.contact_frames(p)
     R = pair.pose(p, check=False)[:3, :3]
     D = R @ pf_rot.T
-    w = 0.5 * jnp.stack([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]])
+    w = 0.5 * jnp.stack(
+        [D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1], jnp.trace(D) - 3]
+    )
     return jnp.concatenate([c1 - pf_point, w])
 
 
-def _refine_polyline(
-    pair, p0, pf, vertices, free, *, rtol, atol, max_steps, restarts_key, n_iter
-):
-    """Levenberg-Marquardt over the free vertices of a plane-chart polyline on obj2
-    (its first and last vertices fixed) so that the lift ends at pf."""
+def _refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter):
+    """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
+    polyline on obj2, through `jr.lift`, so that the lift ends at `pf`. Returns the
+    refined vertices and the final residual norm."""
     curves = _curves()
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
-    fixed = vertices
 
     def residual(x, args):
-        v = fixed.at[free].set(x.reshape(-1, 2))
+        v = vertices.at[free].set(x.reshape(-1, 2))
         traj = _lift(
             pair,
             p0,
@@ -216,161 +221,200 @@ def _refine_polyline(
             max_steps=max_steps,
             throw=False,
         )
-        return _pose_residual(pair, traj.final, pf_point, pf_rot)
+        r = _pose_residual(pair, traj.final, pf_point, pf_rot)
+        # A failed lift (max steps, left every chart) is far from any solution.
+        return jnp.where(traj.result == RESULTS.successful, r, 1e3)
 
     x0 = vertices[free].reshape(-1)
     sol = optx.least_squares(
         residual,
-        optx.LevenbergMarquardt(rtol=1e-13, atol=1e-13),
+        optx.LevenbergMarquardt(rtol=1e-14, atol=1e-14),
         x0,
         options=dict(jac="bwd"),
         max_steps=n_iter,
         throw=False,
     )
-    v = fixed.at[free].set(sol.value.reshape(-1, 2))
-    r = residual(sol.value, None)
-    return v, safe_norm(r)
+    v = vertices.at[free].set(sol.value.reshape(-1, 2))
+    return v, safe_norm(residual(sol.value, None))
 
 
-def _flat_plan(pair, p0, pf, *, rtol, atol, tol, n_save, max_steps, seed, restarts):
-    """Convex obj1 on the plane: the ball's Algorithm 4.1 for spheres of several
-    radii gives candidate polylines (Step 1, bracket loops, holonomy loop); all are
-    refined at once (vmap) by Levenberg-Marquardt through `jr.lift` over the
-    vertices of Steps 2 and 3 (Step 1's segment and the closing at u2^f fixed)."""
+def _refine_batch(opts, free, n_iter):
+    """jit(vmap) of `_refine_polyline` over candidate polylines, cached per options."""
+    key = (
+        "refine",
+        tuple(sorted(opts.items())),
+        tuple(np.asarray(free).tolist()),
+        n_iter,
+    )
+    if key not in _JIT:
+        ref_opts = dict(
+            rtol=opts["rtol"] * 100,
+            atol=opts["atol"] * 100,
+            max_steps=opts["max_steps"],
+        )
+
+        @eqx.filter_jit
+        def fn(pair, p0, pf, cands):
+            return jax.vmap(
+                lambda v: _refine_polyline(
+                    pair, p0, pf, v, jnp.asarray(free), n_iter=n_iter, **ref_opts
+                )
+            )(cands)
+
+        _JIT[key] = fn
+    return _JIT[key]
+
+
+def _search_rounds(pair, p0, pf, make_candidates, free, opts, rounds, n_iter):
+    """Refine batches of candidates (one vmapped call per round) until one reaches
+    the target: returns the best vertices and its residual."""
+    fn = _refine_batch(opts, free, n_iter)
+    best_v, best_r = None, np.inf
+    for k in range(rounds):
+        vs, res = fn(pair, p0, pf, make_candidates(k))
+        res = np.where(np.isfinite(np.asarray(res)), np.asarray(res), np.inf)
+        i = int(np.argmin(res))
+        if res[i] < best_r:
+            best_v, best_r = vs[i], float(res[i])
+        if best_r <= opts["tol"] * 1e-2:
+            break
+    return best_v, best_r
+
+
+def _equivalent_ball_candidates(pair, p0, pf, radii):
+    """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
+    to each ball through the direction of obj1's outward normal."""
     obj1 = pair.obj1
-    dtype = p0.coords.dtype
-    # Radii of curvature at the two contact points set the candidate spheres.
-    from .._geometry import local_geometry
-
-    k0 = local_geometry(obj1, p0.u1, p0.chart1).mean_curvature
-    kf = local_geometry(obj1, pf.u1, pf.chart1).mean_curvature
-    r_mid = 2.0 / (jnp.abs(k0) + jnp.abs(kf))
-    key = jax.random.PRNGKey(seed)
-    scales = jnp.exp(jnp.linspace(-0.4, 0.4, restarts, dtype=dtype))
-    scales = scales * jnp.exp(0.05 * jax.random.normal(key, (restarts,), dtype))
-    radii = r_mid * scales
 
     def candidate(radius):
         ball = ContactPair(Sphere(radius), Plane())
-        # Express p0, pf on the sphere through the direction of obj1's normal.
+
         def on_ball(p):
-            n = local_geometry(obj1, p.u1, p.chart1).normal
+            g = local_geometry(obj1, p.u1, p.chart1)
             sph = ball.obj1
-            q = sph.inverse(n * radius, 0)
-            c, q = sph.best_chart(q, 0)
-            F1 = local_geometry(obj1, p.u1, p.chart1).frame
+            c, q = sph.best_chart(sph.inverse(g.normal * radius, 0), 0)
             G1 = local_geometry(sph, q, c).frame
-            # Same psi relative to the x axes: rotate by the frame angle.
-            ang = jnp.arctan2(jnp.dot(F1[:, 0], G1[:, 1]), jnp.dot(F1[:, 0], G1[:, 0]))
+            # keep the angle between obj1's x axis and the plane's x axis
+            ang = jnp.arctan2(jnp.dot(g.x, G1[:, 1]), jnp.dot(g.x, G1[:, 0]))
             coords = jnp.concatenate([q, p.u2, (p.psi - ang)[None]])
             return Config(coords, jnp.stack([c, p.charts[1]]))
 
         v, _ = ball_plan_polylines(ball, on_ball(p0), on_ball(pf))
         return v
 
-    cands = jax.vmap(candidate)(radii)
-    n = cands.shape[1]
-    free = jnp.arange(2, n - 1)
+    return jax.jit(jax.vmap(candidate))(radii)
 
-    def refine(v):
-        return _refine_polyline(
-            pair,
-            p0,
-            pf,
-            v,
-            free,
-            rtol=rtol * 100,
-            atol=atol * 100,
-            max_steps=max_steps,
-            restarts_key=None,
-            n_iter=60,
+
+def _flat_plan(pair, p0, pf, opts, seed, restarts):
+    """Convex obj1 on the plane: Algorithm 4.1's three steps. Step 1 is the straight
+    plane segment; Steps 2 and 3 (bracket loops and holonomy loop, closed in the
+    plane) start from the ball's exact plan for spheres with radii around obj1's
+    radii of curvature and are refined together, `restarts` candidates per vmapped
+    call, by Levenberg-Marquardt through `jr.lift` over their vertices."""
+    obj1 = pair.obj1
+    dtype = p0.coords.dtype
+    k0 = local_geometry(obj1, p0.u1, p0.chart1).mean_curvature
+    kf = local_geometry(obj1, pf.u1, pf.chart1).mean_curvature
+    r_mid = float(2.0 / (abs(float(k0)) + abs(float(kf))))
+    rng = np.random.default_rng(seed)
+
+    def make(k):
+        if k == 0:
+            scales = np.exp(np.linspace(-0.3, 0.3, restarts))
+        else:
+            scales = np.exp(rng.normal(0.0, 0.4, restarts))
+        return _equivalent_ball_candidates(
+            pair, p0, pf, jnp.asarray(r_mid * scales, dtype)
         )
 
-    vs, res = jax.vmap(refine)(cands)
-    best = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf))
-    v = vs[best]
-    return _trajectory_plan(pair, p0, pf, v, rtol, atol, tol, n_save, max_steps)
+    n = 22
+    free = np.arange(2, n - 1)
+    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=4, n_iter=40)
+    return _trajectory_plan(pair, p0, pf, v, opts)
 
 
-def _trajectory_plan(pair, p0, pf, v, rtol, atol, tol, n_save, max_steps, roles=None):
+def _trajectory_plan(pair, p0, pf, v, opts, roles=None):
     curves = _curves()
     if roles is None:
-        segments = tuple(
-            Segment(role, curves.Polyline(piece), "obj2")
-            for role, piece in split_vertices(v)
-        )
+        pieces = split_vertices(v)
     else:
-        segments = tuple(Segment(r, curves.Polyline(piece), "obj2") for r, piece in roles)
-    traj = _lift(
-        pair,
-        p0,
-        curves.Polyline(v),
-        on="obj2",
-        rtol=rtol,
-        atol=atol,
-        n_save=n_save,
-        max_steps=max_steps,
-        throw=False,
+        pieces = roles
+    segments = tuple(Segment(r, curves.Polyline(piece), "obj2") for r, piece in pieces)
+    fn = _cached(
+        "traj",
+        tuple(sorted(opts.items())),
+        lambda: eqx.filter_jit(
+            lambda pair, p0, v: _lift(
+                pair,
+                p0,
+                curves.Polyline(v),
+                on="obj2",
+                rtol=opts["rtol"],
+                atol=opts["atol"],
+                n_save=opts["n_save"],
+                max_steps=opts["max_steps"],
+                throw=False,
+            )
+        ),
     )
-    return _finish(pair, p0, pf, traj, segments, _path_length(pair, traj))
-
-
-def _path_length(pair, traj):
-    return traj.rolled_length
+    traj = fn(pair, p0, v)
+    return _finish(pair, p0, pf, traj, segments, traj.rolled_length, opts["tol"])
 
 
 # ----------------------------------------------------------------- any pair
 
 
-def _shooting_plan(
-    pair, p0, pf, *, rtol, atol, tol, n_save, max_steps, seed, restarts, n_vertices,
-    chart2,
-):
-    """Shooting: polylines in obj2's chart from u2^0 to u2^f (u2 then ends exactly
-    at the target) with `n_vertices` free interior vertices, started from random
-    perturbations of the straight segment, all refined at once (vmap) by
-    Levenberg-Marquardt through `jr.lift`; the best is kept."""
+def _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices):
+    """Shooting for any pair: polylines in obj2's chart (p0's) from u2^0 to u2^f (so
+    u2 ends exactly at the target) with `n_vertices` free interior vertices, started
+    from random perturbations of the straight segment, `restarts` per vmapped call,
+    refined by Levenberg-Marquardt through `jr.lift`; rounds until one converges."""
     dtype = p0.coords.dtype
+    chart2 = int(p0.chart2)
     a = p0.u2
-    b = jnp.where(
-        p0.chart2 == pf.chart2,
-        pf.u2,
-        pair.obj2.transition(pf.u2, pf.chart2, p0.chart2),
-    )
+    if int(pf.chart2) == chart2:
+        b = pf.u2
+    else:
+        b = pair.obj2.transition(pf.u2, int(pf.chart2), chart2)
     k = n_vertices
     ts = jnp.linspace(0.0, 1.0, k + 2, dtype=dtype)
     straight = a + ts[:, None] * (b - a)
-    key = jax.random.PRNGKey(seed)
     lo, hi = pair.obj2.domain(chart2)
-    span = min(1.0, 0.25 * min(hi[0] - lo[0], hi[1] - lo[1]))
-    noise = span * jax.random.normal(key, (restarts, k + 2, 2), dtype)
-    noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
-    cands = straight + noise
-    lo_a, hi_a = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
-    margin = 0.05
-    cands = jnp.clip(cands, lo_a + margin, hi_a - margin)
-    free = jnp.arange(1, k + 1)
-    pf_b = pf
+    span = min(1.0, 0.2 * min(hi[0] - lo[0], hi[1] - lo[1]))
+    lo_a, hi_a = jnp.asarray(lo, dtype) + 0.05, jnp.asarray(hi, dtype) - 0.05
 
-    def refine(v):
-        return _refine_polyline(
-            pair,
-            p0,
-            pf_b,
-            v,
-            free,
-            rtol=rtol * 100,
-            atol=atol * 100,
-            max_steps=max_steps,
-            restarts_key=None,
-            n_iter=80,
-        )
+    def make(r):
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), r)
+        noise = span * jax.random.normal(key, (restarts, k + 2, 2), dtype)
+        noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
+        return jnp.clip(straight + noise, lo_a, hi_a).at[:, 0].set(a).at[:, -1].set(b)
 
-    vs, res = jax.vmap(refine)(cands)
-    best = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf))
-    v = vs[best]
-    roles = [("shooting", v)]
-    return _trajectory_plan(pair, p0, pf, v, rtol, atol, tol, n_save, max_steps, roles)
+    free = np.arange(1, k + 1)
+    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=6, n_iter=60)
+    return _trajectory_plan(pair, p0, pf, v, opts, roles=[("shooting", v)])
+
+
+def _unreachable_plan(pair, p0, pf, opts, detail):
+    fn = _cached(
+        "still",
+        (),
+        lambda: eqx.filter_jit(
+            lambda pair, p0: _lift(
+                pair, p0, lambda t: p0.u2 + 0 * t, on="obj2", n_save=2, throw=False
+            )
+        ),
+    )
+    traj = fn(pair, p0)
+    return Plan(
+        result=RESULTS.unreachable,
+        error=config_error(pair, p0, pf),
+        trajectory=traj,
+        segments=(),
+        length=jnp.zeros((), p0.coords.dtype),
+        p0=p0,
+        pf=pf,
+        detail=detail,
+    )
 
 
 def plan(
@@ -379,7 +423,7 @@ def plan(
     pf: Any,
     *,
     seed: int = 0,
-    restarts: int = 16,
+    restarts: int = 4,
     n_vertices: int = 4,
     **kwargs,
 ) -> Plan:
@@ -390,10 +434,11 @@ def plan(
     - `p0`, `pf`: configurations (`jr.Config`, or length-5 arrays meaning charts
       (0, 0)).
     - `seed`: seed of the random restarts (plans are deterministic for a seed).
-    - `restarts`: number of candidates refined in parallel (non-ball planners).
+    - `restarts`: candidates refined in parallel per round (non-ball planners).
     - `n_vertices`: free vertices of the shooting polylines (any-pair planner).
     - `rtol`, `atol`: lift tolerances; `tol`: accepted final error (default 1e-9 in
-      float64, 1e-3 in float32); `n_save`: trajectory samples; `max_steps`.
+      float64, 1e-3 in float32); `n_save`: trajectory samples (default 801);
+      `max_steps`.
 
     **Returns:** a `jr.Plan`; `plan.status` is "converged", "unreachable" or
     "failed". Raises `ValueError` for a bad start or target (NaN, outside every
@@ -406,16 +451,18 @@ def plan(
         result.status, result.error
     """
     if not isinstance(pair, ContactPair):
-        raise TypeError(f"plan: `pair` must be a jr.ContactPair, got {type(pair).__name__}.")
+        raise TypeError(
+            f"plan: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
+        )
+    if pair.is_disk:
+        raise ValueError("plan: planning for jr.Disk is not supported; use jr.lift.")
     p0 = _validate(pair, p0, "p0")
     pf = _validate(pair, pf, "pf")
     opts = _options(p0.coords.dtype, kwargs)
-    if pair.is_disk:
-        raise ValueError("plan: planning for jr.Disk is not supported; use jr.lift.")
     if isinstance(pair.obj2, Plane) and isinstance(pair.obj1, Sphere):
         return _jit_ball(opts)(pair, p0, pf)
     if isinstance(pair.obj2, Plane):
-        return _jit_flat(opts, seed, restarts)(pair, p0, pf)
+        return _flat_plan(pair, p0, pf, opts, seed, restarts)
     return _any_pair(pair, p0, pf, opts, seed, restarts, n_vertices)
 
 
@@ -423,65 +470,24 @@ _JIT = {}
 
 
 def _cached(name, key, make):
-    full = (name,) + key
+    full = (name,) + tuple(key)
     if full not in _JIT:
         _JIT[full] = make()
     return _JIT[full]
 
 
 def _jit_ball(opts):
-    key = tuple(sorted(opts.items()))
     return _cached(
-        "ball", key, lambda: eqx.filter_jit(lambda pair, a, b: _ball_plan(pair, a, b, **opts))
-    )
-
-
-def _jit_flat(opts, seed, restarts):
-    key = tuple(sorted(opts.items())) + (seed, restarts)
-    return _cached(
-        "flat",
-        key,
-        lambda: eqx.filter_jit(
-            lambda pair, a, b: _flat_plan(pair, a, b, seed=seed, restarts=restarts, **opts)
-        ),
+        "ball",
+        tuple(sorted(opts.items())),
+        lambda: eqx.filter_jit(lambda pair, a, b: _ball_plan(pair, a, b, **opts)),
     )
 
 
 def _any_pair(pair, p0, pf, opts, seed, restarts, n_vertices):
-    from .. import _lie
+    from .._lie import reachability
 
-    reach = _lie.reachable(pair, p0, pf) if hasattr(_lie, "reachable") else None
-    if reach is not None and not bool(reach.reachable):
-        traj = _lift(
-            pair, p0, lambda t: p0.u2 + 0 * t, on="obj2", n_save=2, throw=False
-        )
-        return Plan(
-            result=RESULTS.unreachable,
-            error=config_error(pair, p0, pf),
-            trajectory=traj,
-            segments=(),
-            length=jnp.zeros((), p0.coords.dtype),
-            p0=p0,
-            pf=pf,
-            detail=f"({reach.summary})",
-        )
-    chart2 = int(p0.chart2)
-    key = tuple(sorted(opts.items())) + (seed, restarts, n_vertices, chart2)
-    fn = _cached(
-        "any",
-        key,
-        lambda: eqx.filter_jit(
-            lambda pair, a, b: _shooting_plan(
-                pair,
-                a,
-                b,
-                seed=seed,
-                restarts=restarts,
-                n_vertices=n_vertices,
-                chart2=chart2,
-                **opts,
-            )
-        ),
-    )
-    return fn(pair, p0, pf)
-
+    report = reachability(pair, p0, pf)
+    if not report.reachable:
+        return _unreachable_plan(pair, p0, pf, opts, f"({report})")
+    return _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices)

@@ -85,6 +85,24 @@ class Plan(eqx.Module):
     def inputs(self) -> Array:
         return self.trajectory.omega
 
+    def save(self, path) -> None:
+        """Write the plan to `path` (JSON if it ends in `.json`, else NPZ); read it
+        back with `jr.load_plan`."""
+        from ._export import save_plan
+
+        save_plan(self, path)
+
+    def summary(self) -> dict:
+        """Status, message, error, length and segment roles as a plain dict."""
+        return {
+            "status": self.status,
+            "message": self.message,
+            "error": float(self.error),
+            "length": float(self.length),
+            "segments": [s.role for s in self.segments],
+            "num_samples": int(self.trajectory.ts.shape[0]),
+        }
+
     def __repr__(self) -> str:
         try:
             return (
