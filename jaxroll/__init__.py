@@ -7,6 +7,7 @@ environment variable `JAX_ENABLE_X64=1`).
 
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
 from ._geometry import Geometry as Geometry, geometry as geometry
+from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
 from ._plan._export import load_plan as load_plan, save_plan as save_plan
 from ._plan._plan import plan as plan, plan_many as plan_many
 from ._plan._types import Plan as Plan, Segment as Segment, config_error as config_error

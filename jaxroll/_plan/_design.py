@@ -1,0 +1,261 @@
+"""`jr.design_loop`: gradient-based design of closed rolling loops (optax).
+
+A loop is a closed `jr.curves.FourierLoop` on obj2 through the start contact point
+(its plane trace closes by construction). Its lift is differentiated end to end
+(diffrax's adjoint) and a batch of restarts is optimised at once (vmap) with optax;
+constraints enter as quadratic penalties.
+
+Two goals:
+- `holonomy=delta`: the loop's trace on obj1 closes too and psi changes by `delta`
+  (mod 2 pi): Step 3 of Algorithm 4.1 as a design problem; minimise the length.
+- `target=pf` with `pf.u2 == p0.u2`: the loop takes (u1, psi) to the target's while
+  u2 returns to where it started (Steps 2 and 3 in one loop); minimise the length.
+"""
+
+import sys
+import time
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array
+
+from .._contact import Config, ContactPair, as_config
+from .._misc import wrap_angle
+from .._results import RESULTS
+from ._types import config_error
+
+
+class LoopDesign(eqx.Module):
+    """Result of `jr.design_loop`.
+
+    - `curve`: the best `jr.curves.FourierLoop` (on obj2, through p0's contact).
+    - `trajectory`: its lift (`jr.Trajectory`).
+    - `holonomy`: the loop's psi change (wrapped to (-pi, pi]).
+    - `closure`: distance between the start and end contact points on obj1 (R^3).
+    - `error`: for a `target` design, `config_error` of the end to the target; for a
+      holonomy design, `max(closure, |holonomy - delta| mod 2 pi)`.
+    - `length`: rolled length; `losses` (steps,): the best restart's loss history.
+    - `result`: `RESULTS.successful` if `error <= tol`, else `no_convergence`.
+    """
+
+    curve: Any
+    trajectory: Any
+    holonomy: Array
+    closure: Array
+    error: Array
+    length: Array
+    losses: Array
+    result: RESULTS
+
+
+def _lift(*args, **kwargs):
+    from .._lift import lift
+
+    return lift(*args, **kwargs)
+
+
+def design_loop(
+    pair: ContactPair,
+    p0: Any,
+    *,
+    holonomy: float | None = None,
+    target: Any = None,
+    harmonics: int = 2,
+    restarts: int = 8,
+    steps: int = 200,
+    learning_rate: float = 0.02,
+    length_weight: float = 1e-3,
+    scale: float = 0.5,
+    tol: float = 1e-6,
+    seed: int = 0,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    progress: bool = False,
+) -> LoopDesign:
+    """Design a closed rolling loop by gradient descent (optax Adam, batched
+    restarts, penalty constraints).
+
+    **Arguments:**
+    - `pair`, `p0`: the pair and start configuration.
+    - `holonomy`: wanted psi change of a loop that closes on both bodies; or
+    - `target`: a configuration with the same u2 as `p0` to reach by one loop.
+    - `harmonics`: Fourier harmonics of the loop (4 parameters each).
+    - `restarts`: random initial loops optimised in parallel (vmap).
+    - `steps`, `learning_rate`: optax Adam schedule (cosine decay).
+    - `length_weight`: weight of the squared length in the loss (shorter loops).
+    - `scale`: size of the random initial coefficients (plane units).
+    - `tol`: accepted final error; `seed`: the restarts' seed.
+    - `progress`: print a progress bar with the best loss to stderr.
+
+    **Returns:** a `LoopDesign`.
+    """
+    from ..curves import FourierLoop
+
+    if (holonomy is None) == (target is None):
+        raise ValueError("design_loop: give exactly one of `holonomy=` or `target=`.")
+    p0 = as_config(p0, pair.dim)
+    dtype = p0.coords.dtype
+    _, c1_0, _, _ = pair.contact_frames(p0)
+    if target is not None:
+        pf = as_config(target, pair.dim)
+        if not bool(jnp.allclose(pf.u2, p0.u2)) or int(pf.chart2) != int(p0.chart2):
+            raise ValueError(
+                "design_loop: `target` must have the same contact point on obj2 as p0 "
+                "(u2 and its chart): a loop returns to where it started on obj2."
+            )
+        _, c1_f, _, _ = pair.contact_frames(pf)
+        rot_f = pair.pose(pf, check=False)[:3, :3]
+    else:
+        delta = jnp.asarray(holonomy, dtype)
+
+    def unpack(theta):
+        a, b = theta[: 2 * harmonics], theta[2 * harmonics :]
+        return FourierLoop(p0.u2, a.reshape(harmonics, 2), b.reshape(harmonics, 2))
+
+    def run(theta, n_save=2):
+        return _lift(
+            pair,
+            p0,
+            unpack(theta),
+            on="obj2",
+            rtol=rtol,
+            atol=atol,
+            n_save=n_save,
+            throw=False,
+        )
+
+    def terms(theta):
+        tr = run(theta)
+        end = tr.final
+        _, c1, _, _ = pair.contact_frames(end)
+        if target is not None:
+            R = pair.pose(end, check=False)[:3, :3]
+            D = R @ rot_f.T
+            rot = jnp.stack(
+                [
+                    D[2, 1] - D[1, 2],
+                    D[0, 2] - D[2, 0],
+                    D[1, 0] - D[0, 1],
+                    jnp.trace(D) - 3,
+                ]
+            )
+            penalty = jnp.sum((c1 - c1_f) ** 2) + 0.25 * jnp.sum(rot**2)
+        else:
+            hol = _holonomy_of(pair, p0, end)
+            penalty = jnp.sum((c1 - c1_0) ** 2) + wrap_angle(hol - delta) ** 2
+        ok = tr.result == RESULTS.successful
+        loss = penalty + length_weight * tr.rolled_length**2
+        return jnp.where(ok, loss, 1e3), penalty
+
+    def constraints(theta, args=None):
+        tr = run(theta)
+        end = tr.final
+        _, c1, _, _ = pair.contact_frames(end)
+        if target is not None:
+            R = pair.pose(end, check=False)[:3, :3]
+            D = R @ rot_f.T
+            rot = 0.5 * jnp.stack(
+                [
+                    D[2, 1] - D[1, 2],
+                    D[0, 2] - D[2, 0],
+                    D[1, 0] - D[0, 1],
+                    jnp.trace(D) - 3,
+                ]
+            )
+            r = jnp.concatenate([c1 - c1_f, rot])
+        else:
+            hol = _holonomy_of(pair, p0, end)
+            r = jnp.concatenate([c1 - c1_0, wrap_angle(hol - delta)[None]])
+        return jnp.where(tr.result == RESULTS.successful, r, 1e3)
+
+    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
+    opt = optax.adam(schedule)
+
+    @eqx.filter_jit
+    def step(thetas, states):
+        (losses, _), grads = jax.vmap(jax.value_and_grad(terms, has_aux=True))(thetas)
+        updates, states = jax.vmap(opt.update)(grads, states, thetas)
+        return optax.apply_updates(thetas, updates), states, losses
+
+    key = jax.random.PRNGKey(seed)
+    thetas = scale * jax.random.normal(key, (restarts, 4 * harmonics), dtype)
+    states = jax.vmap(opt.init)(thetas)
+    history = []
+    t0 = time.perf_counter()
+    for i in range(steps):
+        thetas, states, losses = step(thetas, states)
+        history.append(np.asarray(losses))
+        if progress and ((i + 1) % max(1, steps // 50) == 0 or i + 1 == steps):
+            _progress(i + 1, steps, float(np.min(history[-1])), t0)
+    if progress:
+        sys.stderr.write("\n")
+    history = np.stack(history)
+    final_losses = jax.vmap(lambda th: terms(th)[1])(thetas)
+    best = int(np.argmin(np.where(np.isfinite(final_losses), final_losses, np.inf)))
+    # Penalties leave a small constraint violation: project onto the constraints
+    # with Levenberg-Marquardt (optimistix) from the best restart.
+    theta = _polish(constraints, thetas[best])
+    curve = unpack(theta)
+    tr = run(theta, n_save=201)
+    end = tr.final
+    _, c1, _, _ = pair.contact_frames(end)
+    closure = jnp.linalg.norm(c1 - c1_0)
+    hol = _holonomy_of(pair, p0, end)
+    if target is not None:
+        error = config_error(pair, end, pf)
+    else:
+        error = jnp.maximum(closure, jnp.abs(wrap_angle(hol - delta)))
+    result = RESULTS.where(error <= tol, RESULTS.successful, RESULTS.no_convergence)
+    return LoopDesign(
+        curve=curve,
+        trajectory=tr,
+        holonomy=hol,
+        closure=closure,
+        error=error,
+        length=tr.rolled_length,
+        losses=jnp.asarray(history[:, best]),
+        result=result,
+    )
+
+
+def _polish(constraints, theta):
+    import optimistix as optx
+
+    fn = eqx.filter_jit(
+        lambda th: (
+            optx.least_squares(
+                constraints,
+                optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
+                th,
+                options=dict(jac="bwd"),
+                max_steps=50,
+                throw=False,
+            ).value
+        )
+    )
+    return fn(theta)
+
+
+def _holonomy_of(pair: ContactPair, p0: Config, end: Config) -> Array:
+    """psi change between `p0` and `end` measured in p0's charts (the rotation of
+    obj1's frame about the contact normal, so chart changes along the way do not
+    count)."""
+    from .._lift import rechart
+
+    e = rechart(pair, end, p0.charts)
+    return wrap_angle(e.psi - p0.psi)
+
+
+def _progress(i: int, n: int, best: float, t0: float) -> None:
+    width = 30
+    done = int(width * i / n)
+    rate = i / max(time.perf_counter() - t0, 1e-9)
+    sys.stderr.write(
+        f"\rdesign_loop [{'#' * done}{'.' * (width - done)}] {i}/{n} "
+        f"{rate:.1f} it/s best loss {best:.3e}"
+    )
+    sys.stderr.flush()
