@@ -5,8 +5,10 @@ Importing jaxroll never changes JAX's global configuration. For float64 run
 environment variable `JAX_ENABLE_X64=1`).
 """
 
+from ._checks import PoseCheck as PoseCheck, pose_check as pose_check
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
 from ._geometry import Geometry as Geometry, geometry as geometry
+from ._lift import Trajectory as Trajectory, lift as lift
 from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
 from ._plan._export import load_plan as load_plan, save_plan as save_plan
 from ._plan._plan import plan as plan, plan_many as plan_many
@@ -22,5 +24,7 @@ from ._surface import (
     Sphere as Sphere,
     Torus as Torus,
 )
+
+from . import curves as curves
 
 __version__ = "0.1.0"

@@ -107,7 +107,7 @@ def aim_polygon(
     beta = jnp.arctan2(t[1], t[0]) - jnp.arctan2(w0[1], w0[0])
     c, s = jnp.cos(beta), jnp.sin(beta)
     rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
-    return polygon @ rot.T + start
+    return polygon @ rot.T + start[None, :]
 
 
 def toward(b: Array, bf: Array, angle: Array) -> Array:
@@ -138,9 +138,9 @@ def step3_loop(R: Array, l: Array, sign: Array, radius: Array, start: Array):
     and its trace on the ball are closed; its holonomy runs from 0 (l = 0) to pi
     (l = pi/2, two Lemma 4.1 squares) with the sign of `sign`. Shape (9, 2)."""
     P = step2b_polygon(l, radius)
-    P = P * jnp.stack([jnp.ones_like(sign), jnp.where(sign < 0, -1.0, 1.0)])
+    P = P * jnp.stack([jnp.ones_like(sign), jnp.where(sign < 0, -1.0, 1.0)])[None, :]
     b0 = contact_body_point(R)
-    first = P + start
+    first = P + start[None, :]
     R1 = roll_polygon(R, first, radius)
     second = aim_polygon(R1, P, b0, radius, start)
     return jnp.concatenate([first, second[1:]], axis=0)

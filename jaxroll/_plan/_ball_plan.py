@@ -85,14 +85,14 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
         use = d >= B.HALF_PI
         target = B.toward(bc, bf, jnp.asarray(B.HALF_PI, dtype))
         P = B.aim_polygon(R, square, target, radius, b)
-        P = jnp.where(use, P, jnp.broadcast_to(b, P.shape))
+        P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
         R = jnp.where(use, B.roll_polygon(R, P, radius), R)
         polys.append(P)
     bc = B.contact_body_point(R)
     l = jnp.arccos(jnp.clip(jnp.dot(bc, bf), -1.0, 1.0))
     use = l > (1e-13 if dtype == jnp.float64 else 1e-6)
     P = B.aim_polygon(R, B.step2b_polygon(l, radius), bf, radius, b)
-    P = jnp.where(use, P, jnp.broadcast_to(b, P.shape))
+    P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
     R = jnp.where(use, B.roll_polygon(R, P, radius), R)
     polys.append(P)
 
@@ -102,7 +102,7 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     s3 = holonomy_search(delta, radius)
     loop = B.step3_loop(R, jnp.abs(s3), s3, radius, b)
     use = jnp.abs(delta) > (1e-14 if dtype == jnp.float64 else 1e-6)
-    loop = jnp.where(use, loop, jnp.broadcast_to(b, loop.shape))
+    loop = jnp.where(use, loop, jnp.broadcast_to(b[None, :], loop.shape))
     R = jnp.where(use, B.roll_polygon(R, loop, radius), R)
 
     vertices = jnp.concatenate([step1] + [P[1:] for P in polys] + [loop[1:]], axis=0)

@@ -378,7 +378,7 @@ def _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices):
         b = pair.obj2.transition(pf.u2, int(pf.chart2), chart2)
     k = n_vertices
     ts = jnp.linspace(0.0, 1.0, k + 2, dtype=dtype)
-    straight = a + ts[:, None] * (b - a)
+    straight = a[None, :] + ts[:, None] * (b - a)[None, :]
     lo, hi = pair.obj2.domain(chart2)
     span = min(1.0, 0.2 * min(hi[0] - lo[0], hi[1] - lo[1]))
     lo_a, hi_a = jnp.asarray(lo, dtype) + 0.05, jnp.asarray(hi, dtype) - 0.05
@@ -387,7 +387,8 @@ def _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices):
         key = jax.random.fold_in(jax.random.PRNGKey(seed), r)
         noise = span * jax.random.normal(key, (restarts, k + 2, 2), dtype)
         noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
-        return jnp.clip(straight + noise, lo_a, hi_a).at[:, 0].set(a).at[:, -1].set(b)
+        cands = jnp.clip(straight[None] + noise, lo_a[None, None], hi_a[None, None])
+        return cands.at[:, 0].set(a).at[:, -1].set(b)
 
     free = np.arange(1, k + 1)
     v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=6, n_iter=60)

@@ -1,0 +1,63 @@
+"""The physical check of a rolling trajectory (MATH.md section 2): no slip, no spin.
+
+Independent of charts: from the sampled poses alone (central finite differences in
+time), the material point of obj1 at the contact must have zero velocity relative
+to obj2 and the relative angular velocity must have no component along the contact
+normal.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from ._contact import Config, ContactPair
+from ._misc import safe_norm
+
+
+class PoseCheck(eqx.Module):
+    """Per interior sample (N - 2,): `slip` = |d/dt (g c1)| with c1 held fixed in
+    obj1's body, `spin` = |omega . n2|, and `speed` = |d/dt c2| (speed of the contact
+    point on obj2) to scale them. `max_slip`, `max_spin` are relative to the largest
+    speed, so they are O(dt^2) for a rolling trajectory."""
+
+    slip: Array
+    spin: Array
+    speed: Array
+
+    @property
+    def max_slip(self) -> Array:
+        return jnp.max(self.slip) / jnp.maximum(jnp.max(self.speed), 1e-300)
+
+    @property
+    def max_spin(self) -> Array:
+        return jnp.max(self.spin) / jnp.maximum(jnp.max(self.speed), 1e-300)
+
+
+def pose_check(pair: ContactPair, trajectory) -> PoseCheck:
+    """No-slip / no-spin check of `trajectory` (a `jr.Trajectory`, or anything with
+    `ts`, `states`, `charts`, `poses`) by central differences of its poses.
+
+    Corners of piecewise-smooth paths are fine: the one-sided derivatives both give
+    zero slip and zero spin, and so does their average."""
+    ts = trajectory.ts
+    g = trajectory.poses
+
+    def frames(state, charts):
+        return pair.contact_frames(Config(state, charts))
+
+    F1, c1, F2, c2 = jax.vmap(frames)(trajectory.states, trajectory.charts)
+    dt = (ts[2:] - ts[:-2])[:, None, None]
+    dg = (g[2:] - g[:-2]) / dt
+    R = g[1:-1, :3, :3]
+    dR, do = dg[:, :3, :3], dg[:, :3, 3]
+    c1m = c1[1:-1]
+    slip = safe_norm(jnp.einsum("nij,nj->ni", dR, c1m) + do)
+    W = jnp.einsum("nij,nkj->nik", dR, R)  # Rdot R^T, skew
+    w = 0.5 * jnp.stack(
+        [W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], -1
+    )
+    n2 = F2[1:-1, :, 2]
+    spin = jnp.abs(jnp.sum(w * n2, -1))
+    speed = safe_norm((c2[2:] - c2[:-2]) / dt[:, 0])
+    return PoseCheck(slip=slip, spin=spin, speed=speed)
