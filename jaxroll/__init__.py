@@ -8,7 +8,13 @@ environment variable `JAX_ENABLE_X64=1`).
 from ._checks import PoseCheck as PoseCheck, pose_check as pose_check
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
 from ._geometry import Geometry as Geometry, geometry as geometry
-from ._lift import Trajectory as Trajectory, lift as lift
+from ._holonomy import curvature_integral as curvature_integral, holonomy as holonomy
+from ._lift import (
+    Trajectory as Trajectory,
+    lift as lift,
+    lift_many as lift_many,
+    rechart as rechart,
+)
 from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
 from ._plan._export import load_plan as load_plan, save_plan as save_plan
 from ._plan._plan import plan as plan, plan_many as plan_many

@@ -40,3 +40,8 @@ class RESULTS(eqxi.Enumeration):
         "The target is not on the leaf reachable from the start (the rolling "
         "distribution has rank below dim P). Pick a target on the reachable leaf."
     )
+    curve_mismatch = (
+        "The curve does not start at p0's contact point on the body it lies on. Build "
+        "the curve from p0 (e.g. jr.curves.FourierLoop(start=...)), or pass the matching "
+        "p0; the curve is in the chart that p0 uses for that body."
+    )

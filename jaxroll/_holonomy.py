@@ -1,0 +1,127 @@
+"""Holonomy of closed contact loops and the Gauss-Bonnet comparison (the paper's
+Proposition 4.2; MATH.md section 6)."""
+
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._contact import ContactPair, as_config
+from ._curves import as_curve
+from ._geometry import local_geometry
+from ._lift import lift, rechart
+from ._misc import as_float, det2
+from ._results import RESULTS
+from ._surface import AbstractSurface, _check_chart
+
+__all__ = ["curvature_integral", "holonomy"]
+
+
+def holonomy(
+    pair: ContactPair,
+    p0: Any,
+    loop: Any,
+    on: Literal["obj1", "obj2"] = "obj1",
+    **lift_options,
+) -> jax.Array:
+    """The change of contact angle `delta psi = psi(1) - psi(0)` when obj1 rolls along
+    the closed loop `loop` (given on `on`, default obj1, in p0's chart for that body;
+    see `jr.lift`). The final configuration is re-expressed in p0's charts first, so
+    the result does not depend on the charts the lift used; `psi` is accumulated
+    continuously, except that chart changes add principal angles, so compare modulo
+    `2 pi` for loops that change chart and turn by more than `pi`.
+
+    With obj2 flat (`T2 = 0`) and the loop on obj1 traversed counter-clockwise seen
+    from outside, Proposition 4.2 gives `delta psi = -curvature_integral(obj1, loop)`
+    (`-2 pi (1 - cos r)` for a small circle of geodesic radius `r` on the unit ball).
+    With a curved obj2 the trace on obj2 contributes too: when it is also closed,
+    `delta psi = -int_R1 k1 dA1 + int_R2 k2 dA2` (both regions oriented as seen from
+    outside their own body; two equal balls give 0). When the trace is not closed,
+    `delta psi` compares frames at different points of obj2 and is chart dependent.
+
+    Extra keyword arguments go to `jr.lift` (tolerances, `throw`, ...). With
+    `throw=False` a failed lift gives NaN.
+
+    **Example:** `jr.holonomy(jr.ContactPair(jr.Sphere(), jr.Plane()), p0, loop)`.
+    """
+    p0 = as_config(p0, 5)
+    lift_options.setdefault("n_save", 1)
+    traj = lift(pair, p0, loop, on, **lift_options)
+    end = rechart(pair, traj.final, p0.charts)
+    dpsi = end.psi - p0.psi
+    return jnp.where(traj.result == RESULTS.successful, dpsi, jnp.nan)
+
+
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def curvature_integral(
+    surface: AbstractSurface,
+    loop: Any,
+    chart: int = 0,
+    *,
+    center: Any = None,
+    nodes: int = 24,
+    panels: int = 4,
+) -> jax.Array:
+    """`int_R k dA`: the integral of the Gaussian curvature over the region `R` that
+    the closed `loop` (chart coordinates of `chart`) bounds in that chart, by
+    quadrature.
+
+    `R` is swept by the cone `q(t, s) = c + s (loop(t) - c)`, `s, t` in `[0, 1]`, from
+    `center` `c` (default: the mean of the loop), so
+
+        int_R k dA = int_0^1 int_0^1 k(q) det M(q) s cross(loop(t) - c, loop'(t)) ds dt,
+
+    which counts every point with the loop's winding number around it (exactly the
+    region for a simple loop; the cone must stay in the chart's domain). Gauss-Legendre
+    with `nodes` points in `s` and `nodes` points on each of `panels` panels of every
+    smooth piece of the loop (split at its `jump_ts`) in `t`: spectral accuracy for
+    smooth integrands. `det M` carries the chart's orientation, so the result is
+    positive for a loop that runs counter-clockwise *seen from outside the body*
+    (for a chart with orientation -1, such as the sphere's chart 1, that is clockwise
+    in `(u, v)`), and Proposition 4.2 reads `holonomy = -curvature_integral`.
+
+    **Example:** a geodesic circle of radius `r` on the unit sphere gives
+    `2 pi (1 - cos r)`.
+    """
+    if not isinstance(surface, AbstractSurface):
+        raise TypeError(
+            f"curvature_integral: expected a surface, got {type(surface).__name__}."
+        )
+    _check_chart(surface, chart)
+    loop = as_curve(loop)
+    dtype = as_float(loop(jnp.zeros(()))).dtype
+    breaks = [0.0] + ([] if loop.jump_ts is None else list(loop.jump_ts)) + [1.0]
+    edges = []
+    for a, b in zip(breaks[:-1], breaks[1:], strict=True):
+        edges.extend(np.linspace(a, b, panels + 1)[:-1])
+    edges.append(1.0)
+    x, w = _gauss_legendre(nodes)
+    edges = np.asarray(edges)
+    h = np.diff(edges)
+    t_nodes = jnp.asarray((edges[:-1, None] + h[:, None] * x[None]).reshape(-1), dtype)
+    t_weights = jnp.asarray((h[:, None] * w[None]).reshape(-1), dtype)
+    s_nodes, s_weights = (jnp.asarray(v, dtype) for v in (x, w))
+
+    gamma, dgamma = jax.vmap(lambda t: jax.jvp(loop, (t,), (jnp.ones_like(t),)))(
+        t_nodes
+    )
+    if center is None:
+        c = jnp.sum(gamma * t_weights[:, None], axis=0)
+    else:
+        c = as_float(center).astype(dtype)
+    rel = gamma - c
+    cross = rel[:, 0] * dgamma[:, 1] - rel[:, 1] * dgamma[:, 0]
+
+    def density(q):
+        g = local_geometry(surface, q, chart)
+        return det2(g.curvature) * det2(g.metric)
+
+    q = c + s_nodes[None, :, None] * rel[:, None, :]
+    dens = jax.vmap(jax.vmap(density))(q)
+    inner = jnp.sum(dens * (s_nodes * s_weights)[None, :], axis=1)
+    return jnp.sum(inner * cross * t_weights)

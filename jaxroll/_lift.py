@@ -1,0 +1,877 @@
+"""Lifts of contact curves (the paper's Proposition 4.1 and Corollary 4.1).
+
+A curve on one body's surface determines the rolling motion uniquely (MATH.md section
+5). With the curve on body `c` (its chart coordinates `u_c(t)` given) and the other
+body `o`:
+
+    u_o' = M_o^-1 R_psi M_c u_c',    psi' = T_c M_c u_c' + T_o R_psi M_c u_c'
+
+(`R_psi` is symmetric with `R_psi^2 = I`, so the same formula serves both ways round).
+This is integrated with diffrax. The ODE state is `(u_o, psi, s)` (`s` the rolled
+length) together with the chart index of each body, carried as floats with zero
+derivative. After every accepted step a thin solver wrapper (`_ChartSwitching`)
+checks both contact points; one that is within `chart_margin` of the edge of its
+chart is moved to the atlas chart where it is farthest from the edge (transition map
+for `q`, `psi` re-expressed by the angle between the two Gaussian frames), and an FSAL
+solver re-evaluates its first stage. This happens per batch element, under `jit` and
+`vmap`, so results do not depend on the charts used.
+"""
+
+from typing import Any, Literal
+
+import diffrax
+import equinox as eqx
+import equinox.internal as eqxi
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from ._contact import Config, ContactPair, as_config
+from ._curves import AbstractCurve, as_curve
+from ._geometry import local_geometry, singular_tolerance
+from ._misc import as_float, inv2, j2, q_psi, rot_psi, safe_norm
+from ._results import RESULTS
+from ._surface import AbstractSurface, Plane, Sphere
+
+__all__ = ["Trajectory", "lift", "lift_many", "rechart"]
+
+
+# ------------------------------------------------------------------ local forms
+
+
+def metric_torsion(surface: AbstractSurface, q: Array, chart) -> tuple[Array, Array]:
+    """`(M, T)` at `q` in `chart`: closed forms for the plane and the sphere (both of
+    the sphere's charts have `M = diag(r, +-r cos u)`, `T = [0, -tan(u)/r]`), the
+    autodiff forms of `jr.geometry` otherwise. The lift needs nothing else."""
+    if isinstance(surface, Plane):
+        return jnp.eye(2, dtype=q.dtype), jnp.zeros(2, q.dtype)
+    if isinstance(surface, Sphere):
+        r = surface.radius.astype(q.dtype)
+        sign = surface.orientation_sign(chart, dtype=q.dtype)
+        cu, su = jnp.cos(q[0]), jnp.sin(q[0])
+        z = jnp.zeros_like(cu)
+        M = jnp.stack([jnp.stack([r, z]), jnp.stack([z, sign * r * cu])])
+        T = jnp.stack([z, -su / (r * jnp.where(cu == 0, 1.0, cu))])
+        return M, T
+    g = local_geometry(surface, q, chart)
+    return g.metric, g.torsion
+
+
+def frame_point(surface: AbstractSurface, q: Array, chart):
+    """`(F, c, scale)`: the Gaussian frame `[x y n]` (3, 3), the point `f(q)` and
+    `|f_u x f_v| / max(|f_u|, |f_v|)^2` (~0 where the chart is singular), from first
+    derivatives only (cheaper to compile than the full jet of `jr.geometry`); closed
+    form on the sphere and the plane."""
+    if isinstance(surface, Plane):
+        c = jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
+        return jnp.eye(3, dtype=q.dtype), c, jnp.ones((), q.dtype)
+    if isinstance(surface, Sphere):
+        r = surface.radius.astype(q.dtype)
+        cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
+        first = jnp.asarray(chart) == 0
+        # chart 0: f = r(cu cv, -cu sv, su); chart 1: f = r(-cu cv, su, cu sv). Both
+        # have |f_u| = r and the outward normal f / r.
+        n = jnp.where(
+            first,
+            jnp.stack([cu * cv, -cu * sv, su]),
+            jnp.stack([-cu * cv, su, cu * sv]),
+        )
+        x = jnp.where(
+            first,
+            jnp.stack([-su * cv, su * sv, cu]),
+            jnp.stack([su * cv, cu, -su * sv]),
+        )
+        return jnp.stack([x, jnp.cross(n, x), n], axis=1), r * n, jnp.abs(cu)
+    f = lambda q: surface.embed(q, chart)
+    c, jac = jax.vmap(lambda e: jax.jvp(f, (q,), (e,)), out_axes=(None, 1))(
+        jnp.eye(2, dtype=q.dtype)
+    )
+    fu, fv = jac[:, 0], jac[:, 1]
+    N = jnp.cross(fu, fv)
+    nN, lu = safe_norm(N), safe_norm(fu)
+    sign = surface.orientation_sign(chart, dtype=q.dtype)
+    n = sign * N / jnp.where(nN == 0, 1.0, nN)
+    x = fu / jnp.where(lu == 0, 1.0, lu)
+    y = jnp.cross(n, x)
+    scale = jnp.maximum(lu, safe_norm(fv)) ** 2
+    return jnp.stack([x, y, n], axis=1), c, nN / jnp.where(scale == 0, 1.0, scale)
+
+
+def curvature(surface: AbstractSurface, q: Array, chart) -> Array:
+    """Curvature form `K` (2, 2): `I/r` on a sphere (any chart), 0 on the plane, the
+    autodiff form of `jr.geometry` otherwise."""
+    if isinstance(surface, Plane):
+        return jnp.zeros((2, 2), q.dtype)
+    if isinstance(surface, Sphere):
+        return jnp.eye(2, dtype=q.dtype) / surface.radius.astype(q.dtype)
+    return local_geometry(surface, q, chart).curvature
+
+
+def _frame_angle(surface, q_old, c_old, q_new, c_new) -> Array:
+    """Angle of the old chart's `x` axis in the new chart's Gaussian frame at the same
+    point; `psi` changes by minus this angle when that body changes chart."""
+    x_old = frame_point(surface, q_old, c_old)[0][:, 0]
+    F = frame_point(surface, q_new, c_new)[0]
+    return jnp.arctan2(jnp.dot(x_old, F[:, 1]), jnp.dot(x_old, F[:, 0]))
+
+
+def _point_status(surface: AbstractSurface, q: Array, chart) -> Array:
+    """0 ok, 2 outside the chart's domain, 3 singular chart (as `pair.status`)."""
+    _, _, scale = frame_point(surface, q, chart)
+    singular = ~(scale > singular_tolerance(q.dtype))
+    inside = surface.edge_distance(q, chart) > 0
+    return jnp.where(~inside, 2, jnp.where(singular, 3, 0)).astype(jnp.int32)
+
+
+def rechart(pair: ContactPair, p, charts: ArrayLike) -> Config:
+    """The configuration `p` expressed in the charts `charts = (chart1, chart2)`:
+    transition maps for both contact points and `psi` re-expressed in the new frames
+    (by the principal angle between the old and new `x` axes, so `psi` stays
+    continuous). The same physical configuration: `pair.pose` is unchanged."""
+    p = pair.config(p)
+    charts = jnp.asarray(charts, jnp.int32)
+    psi = p.psi
+    qs = []
+    for i, (surf, q, c) in enumerate(
+        ((pair.obj1, p.u1, p.chart1), (pair.obj2, p.u2, p.chart2))
+    ):
+        if surf.num_charts == 1:
+            qs.append(q)
+            continue
+        qn = surf.transition(q, c, charts[i])
+        qn = jnp.where(c == charts[i], q, qn)
+        delta = jnp.where(c == charts[i], 0.0, _frame_angle(surf, q, c, qn, charts[i]))
+        psi = psi - delta
+        qs.append(qn)
+    return Config(jnp.concatenate([qs[0], qs[1], psi[None]]), charts)
+
+
+# ----------------------------------------------------------------- the problem
+
+
+def _bounded(surface: AbstractSurface) -> bool:
+    """Whether some chart of the atlas has a finite domain bound (static)."""
+    for i in range(surface.num_charts):
+        lo, hi = surface.domain(i)
+        if any(np.isfinite(lo)) or any(np.isfinite(hi)) or surface.num_charts > 1:
+            return True
+    return False
+
+
+class _Problem(eqx.Module):
+    """Everything the vector field needs; passed to diffrax as `args`."""
+
+    pair: ContactPair
+    curve: AbstractCurve
+    c0: Array  # the chart the curve is given in
+    cb: int = eqx.field(static=True)  # body the curve lies on (0: obj1, 1: obj2)
+    margin: float = eqx.field(static=True)
+
+    @property
+    def ob(self) -> int:
+        return 1 - self.cb
+
+    @property
+    def surf_c(self) -> AbstractSurface:
+        return (self.pair.obj1, self.pair.obj2)[self.cb]
+
+    @property
+    def surf_o(self) -> AbstractSurface:
+        return (self.pair.obj1, self.pair.obj2)[self.ob]
+
+    def split(self, y):
+        z, cf = y
+        d = jnp.round(cf).astype(jnp.int32)
+        return z[:2], z[2], z[3], d[self.ob], d[self.cb]
+
+    def curve_coords(self, t, d_c):
+        """The curve's point in chart `d_c` of its surface (the curve is given in chart
+        `c0`; other charts through its point in R^3)."""
+        q0 = self.curve(t)
+        surf = self.surf_c
+        if surf.num_charts == 1:
+            return q0
+
+        def other(q0):
+            qd = surf.inverse(self.curve.point(surf, self.c0, t), d_c)
+            return jnp.where(d_c == self.c0, q0, qd)
+
+        return jax.lax.cond(eqxi.unvmap_any(d_c != self.c0), other, lambda q: q, q0)
+
+    def curve_velocity(self, t, d_c):
+        return jax.jvp(lambda t: self.curve_coords(t, d_c), (t,), (jnp.ones_like(t),))
+
+    def rates(self, t, y):
+        """`(u_o', psi', s', w)` with `w = M_c u_c'` (frame components of the contact
+        velocity on the curve's body)."""
+        q_o, psi, _, d_o, d_c = self.split(y)
+        q_c, dq_c = self.curve_velocity(t, d_c)
+        Mc, Tc = metric_torsion(self.surf_c, q_c, d_c)
+        Mo, To = metric_torsion(self.surf_o, q_o, d_o)
+        w = Mc @ dq_c
+        Rw = rot_psi(psi) @ w
+        dq_o = inv2(Mo) @ Rw
+        dpsi = jnp.dot(Tc, w) + jnp.dot(To, Rw)
+        return dq_o, dpsi, safe_norm(w), w
+
+    def vector_field(self, t, y, args):
+        dq_o, dpsi, ds, _ = self.rates(t, y)
+        z, cf = y
+        return jnp.concatenate([dq_o, dpsi[None], ds[None]]), jnp.zeros_like(cf)
+
+    @property
+    def can_switch(self) -> bool:
+        return self.surf_o.num_charts > 1 or self.surf_c.num_charts > 1
+
+    def edges(self, t, y):
+        """Edge distances of both contact points in their current charts (`inf` on a
+        surface whose single chart is unbounded, e.g. the plane)."""
+        q_o, _, _, d_o, d_c = self.split(y)
+        inf = jnp.full((), jnp.inf, q_o.dtype)
+        e_o = self.surf_o.edge_distance(q_o, d_o) if _bounded(self.surf_o) else inf
+        if _bounded(self.surf_c):
+            e_c = self.surf_c.edge_distance(self.curve_coords(t, d_c), d_c)
+        else:
+            e_c = inf
+        return e_o, e_c
+
+    def switch(self, t, y):
+        """Move contact points near the edge of their chart to a better chart.
+        Returns `(y, switched, outside)`."""
+        z, cf = y
+        q_o, psi, s, d_o, d_c = self.split(y)
+        e_o, e_c = self.edges(t, y)
+        need_o = (e_o < self.margin) if self.surf_o.num_charts > 1 else False
+        need_c = (e_c < self.margin) if self.surf_c.num_charts > 1 else False
+        need = jnp.asarray(need_o | need_c)
+
+        def do(z, cf):
+            dpsi = jnp.zeros_like(psi)
+            qo_n, do_n, dc_n, eo_n, ec_n = q_o, d_o, d_c, e_o, e_c
+            sw = jnp.zeros((), bool)
+            if self.surf_o.num_charts > 1:
+                best, qb = self.surf_o.best_chart(q_o, d_o)
+                eb = self.surf_o.edge_distance(qb, best)
+                ok = need_o & (best != d_o) & (eb > e_o)
+                delta = _frame_angle(self.surf_o, q_o, d_o, qb, best)
+                dpsi = dpsi + jnp.where(ok, delta, 0.0)
+                qo_n = jnp.where(ok, qb, q_o)
+                do_n = jnp.where(ok, best, d_o)
+                eo_n = jnp.where(ok, eb, e_o)
+                sw = sw | ok
+            if self.surf_c.num_charts > 1:
+                q_c = self.curve_coords(t, d_c)
+                best, qb = self.surf_c.best_chart(q_c, d_c)
+                eb = self.surf_c.edge_distance(qb, best)
+                ok = need_c & (best != d_c) & (eb > e_c)
+                delta = _frame_angle(self.surf_c, q_c, d_c, qb, best)
+                dpsi = dpsi + jnp.where(ok, delta, 0.0)
+                dc_n = jnp.where(ok, best, d_c)
+                ec_n = jnp.where(ok, eb, e_c)
+                sw = sw | ok
+            z = jnp.concatenate([qo_n, (psi - dpsi)[None], s[None]])
+            d = [None, None]
+            d[self.ob], d[self.cb] = do_n, dc_n
+            cf = jnp.stack(d).astype(cf.dtype)
+            return z, cf, sw, eo_n, ec_n
+
+        def skip(z, cf):
+            return z, cf, jnp.zeros((), bool), e_o, e_c
+
+        if self.can_switch:
+            z, cf, switched, e_o, e_c = jax.lax.cond(
+                eqxi.unvmap_any(need), do, skip, z, cf
+            )
+        else:
+            switched = jnp.zeros((), bool)
+        outside = (e_o < 0) | (e_c < 0)
+        return (z, cf), switched, outside
+
+    def state5(self, t, y):
+        """`(u1, v1, u2, v2, psi)`, the chart indices (int32) and the rolled length."""
+        q_o, psi, s, d_o, d_c = self.split(y)
+        q_c = self.curve_coords(t, d_c)
+        q = [None, None]
+        q[self.ob], q[self.cb] = q_o, q_c
+        return (
+            jnp.concatenate([q[0], q[1], psi[None]]),
+            jnp.round(y[1]).astype(jnp.int32),
+            s,
+        )
+
+    def outputs(self, t, y):
+        """One saved row: the state in charts away from their edges, the pose (as
+        `pair.pose`) and the rolling inputs (MATH.md section 5)."""
+        finite = jnp.all(jnp.isfinite(y[0])) & jnp.all(jnp.isfinite(y[1]))
+        y = jax.tree_util.tree_map(lambda x: jnp.where(finite, x, 0.0), y)
+        y, _, _ = self.switch(t, y)
+        state, charts, s = self.state5(t, y)
+        p = Config(state, charts)
+        F1, c1, _ = frame_point(self.pair.obj1, p.u1, p.chart1)
+        F2, c2, _ = frame_point(self.pair.obj2, p.u2, p.chart2)
+        R12 = F2 @ q_psi(p.psi).T @ F1.T
+        o12 = c2 - R12 @ c1
+        pose = jnp.concatenate(
+            [
+                jnp.concatenate([R12, o12[:, None]], axis=1),
+                jnp.zeros((1, 4), R12.dtype).at[0, 3].set(1.0),
+            ]
+        )
+        _, _, _, w = self.rates(t, y)
+        R = rot_psi(p.psi)
+        m1du1 = w if self.cb == 0 else R @ w
+        K1 = curvature(self.pair.obj1, p.u1, p.chart1)
+        K2 = curvature(self.pair.obj2, p.u2, p.chart2)
+        krel = K1 + R @ K2 @ R
+        omega = -j2(krel.dtype) @ (krel @ m1du1)
+        bad = lambda x: jnp.where(finite, x, jnp.inf)
+        return bad(state), charts, bad(pose), bad(omega), bad(s)
+
+
+class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """Wraps a diffrax solver: after each step, moves contact points near a chart edge
+    to a better chart (`_Problem.switch`) and resets the wrapped solver's state for
+    those batch elements (an FSAL solver then re-evaluates its first stage). A point
+    that leaves every chart ends the solve (`diffrax.RESULTS.breakdown`, reported as
+    `jr.RESULTS.outside_domain`). Dense output within a step stays in the step's
+    starting charts, consistently with the chart indices it carries."""
+
+    solver: diffrax.AbstractSolver
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):  # pyright: ignore
+        return self.solver.interpolation_cls
+
+    @property
+    def term_compatible_contr_kwargs(self):
+        return self.solver.term_compatible_contr_kwargs
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def strong_order(self, terms):
+        return self.solver.strong_order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        y1, y_error, dense_info, solver_state, result = self.solver.step(
+            terms, t0, t1, y0, args, solver_state, made_jump
+        )
+        problem: _Problem = args
+        # A step must end inside the domain of the chart it was taken in: near a
+        # chart's singular edge (a pole) the error estimate of a large step is not to
+        # be trusted. Rejecting it makes the controller shorten the step; the next
+        # accepted step end then switches chart.
+        q_o, _, _, d_o, _ = problem.split(y1)
+        unsafe = ~(problem.surf_o.edge_distance(q_o, d_o) >= 0)
+        y_error = (
+            jnp.where(unsafe, jnp.inf, y_error[0]),
+            y_error[1],
+        )
+        y1, switched, outside = problem.switch(t1, y1)
+        if problem.can_switch:
+            fresh = self.solver.init(terms, t1, t1, y1, args)
+            solver_state = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(switched, a, b), fresh, solver_state
+            )
+        result = diffrax.RESULTS.where(outside, diffrax.RESULTS.breakdown, result)
+        return y1, y_error, dense_info, solver_state, result
+
+
+def _state_norm(y) -> Array:
+    # The chart indices carry no error; control the error of (u_o, psi, s) only.
+    return optx.rms_norm(y[0])
+
+
+# --------------------------------------------------------------------- results
+
+
+class Trajectory(eqx.Module):
+    """The lift of a contact curve (`jr.lift`). Shapes for one lift (`N` save times;
+    `jax.vmap` adds leading batch axes):
+
+    - `ts` (N,): save times in `[0, 1]` (the curve's parameter).
+    - `states` (N, 5): configurations `(u1, v1, u2, v2, psi)`, each contact point in
+      the chart given by `charts`.
+    - `charts` (N, 2) int32: `(chart1, chart2)` at each save time.
+    - `poses` (N, 4, 4): relative pose of obj1 in obj2's frame (`pair.pose`).
+    - `omega` (N, 2): rolling inputs `(w_x, w_y)`, obj1's angular velocity relative to
+      obj2 in obj1's contact frame, per unit of `t` (MATH.md section 5; the right-hand
+      value at a corner).
+    - `length` (N,): length rolled so far (arc length of the contact curve, the same
+      on both bodies).
+    - `final_state` (5,), `final_charts` (2,): the configuration at `t = 1`.
+    - `result`: a `jr.RESULTS` code. Rows after a failure are `inf` (as in diffrax);
+      all outputs are NaN for non-finite inputs.
+    - `num_steps`: solver steps taken (accepted and rejected).
+    """
+
+    ts: Array
+    states: Array
+    charts: Array
+    poses: Array
+    omega: Array
+    length: Array
+    final_state: Float[Array, "5"]
+    final_charts: Int[Array, "2"]
+    final_length: Array
+    result: RESULTS
+    num_steps: Array
+
+    @property
+    def final(self) -> Config:
+        """The configuration at the end of the curve (`t = 1`), a `jr.Config`."""
+        return Config(self.final_state, self.final_charts)
+
+    @property
+    def rolled_length(self) -> Array:
+        """Total rolled length (`length` at `t = 1`)."""
+        return self.final_length
+
+    def config(self, i) -> Config:
+        """The `i`-th saved configuration as a `jr.Config`."""
+        return Config(self.states[i], self.charts[i])
+
+
+# ------------------------------------------------------------------------ lift
+
+
+def _default_tols(dtype) -> tuple[float, float]:
+    return (1e-9, 1e-9) if dtype == jnp.float64 else (1e-5, 1e-5)
+
+
+def _all_finite(tree) -> Array:
+    leaves = [x for x in jax.tree_util.tree_leaves(tree) if eqx.is_inexact_array(x)]
+    if not leaves:
+        return jnp.asarray(True)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def lift(
+    pair: ContactPair,
+    p0: Any,
+    curve: Any,
+    on: Literal["obj1", "obj2"] = "obj2",
+    *,
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    dt0: float | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    max_steps: int = 4096,
+    ts: ArrayLike | None = None,
+    n_save: int = 101,
+    chart_margin: float = 0.2,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    curve_tol: float | None = None,
+    throw: bool = True,
+) -> Trajectory:
+    """Roll `pair.obj1` on `pair.obj2` so that the contact point follows `curve`
+    (Proposition 4.1 / Corollary 4.1; MATH.md section 5), no slip and no spin.
+
+    **Arguments:**
+
+    - `pair`: a `jr.ContactPair` of two surfaces.
+    - `p0`: the start configuration, a `jr.Config` or a length-5 array (charts (0, 0)).
+    - `curve`: a `jr.curves` curve, or any jit-able callable `t -> q(t)` on `[0, 1]`
+      (shape (2,)). It is given in **the chart coordinates of the body it lies on, in
+      the chart that `p0` uses for that body** (for `jr.Plane`, plain plane
+      coordinates), and must start at `p0`'s contact point on that body (else
+      `RESULTS.curve_mismatch`). The lift may re-express it in another chart of that
+      surface (through its point in R^3) when it nears the chart's edge, so the curve
+      only has to be smooth in its own chart; a `jr.curves.Geodesic` on a sphere may
+      even pass through a pole of its chart.
+    - `on`: `"obj2"` (default: the curve is the contact point's path on obj2, e.g. a
+      plane path) or `"obj1"`.
+    - `solver`: any diffrax ODE solver (default `diffrax.Tsit5()`).
+    - `rtol`, `atol`: tolerances of the default `diffrax.PIDController` (default 1e-9
+      in float64, 1e-5 in float32).
+    - `dt0`: initial step (default: chosen by diffrax); required for fixed steps.
+    - `stepsize_controller`: overrides the default PID controller (e.g.
+      `diffrax.ConstantStepSize()` with `dt0`). The curve's `jump_ts` are added with
+      `diffrax.ClipStepSizeController` for adaptive controllers.
+    - `max_steps`: solver step budget (`RESULTS.max_steps` when exhausted).
+    - `ts`: save times in `[0, 1]` (1-d, increasing); else `n_save` equally spaced.
+    - `chart_margin`: a contact point closer than this (in chart coordinates) to the
+      edge of its chart moves to the best chart of its atlas.
+    - `adjoint`: diffrax adjoint for reverse-mode autodiff (default
+      `diffrax.RecursiveCheckpointAdjoint()`).
+    - `curve_tol`: tolerance of the start check (default 1e-8 float64, 1e-4 float32,
+      relative to the size of the contact point in R^3).
+    - `throw`: raise on failure (default). With `throw=False` the `result` field holds
+      the code, per batch element under `vmap`; other elements are unaffected.
+
+    **Returns:** a `jr.Trajectory`.
+
+    **Example:** the plane square of Lemma 4.1,
+
+        pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+        h = jnp.pi / 2
+        sq = jr.curves.Polyline(jnp.array([[0, 0], [h, 0], [h, h], [0, h], [0, 0.]]))
+        traj = jr.lift(pair, jnp.zeros(5), sq)
+    """
+    if not isinstance(pair, ContactPair):
+        raise TypeError(
+            f"lift: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
+        )
+    if pair.is_disk:
+        raise ValueError(
+            "lift: jr.Disk pairs have no surface chart for obj1; lift curves for pairs "
+            "of surfaces (integrate pair.velocity with diffrax for the disk)."
+        )
+    if on not in ("obj1", "obj2"):
+        raise ValueError(f'lift: `on` must be "obj1" or "obj2", got {on!r}.')
+    p0 = as_config(p0, 5)
+    curve = as_curve(curve)
+    dtype = p0.coords.dtype
+    cb = 0 if on == "obj1" else 1
+    if ts is None:
+        if not (isinstance(n_save, (int, np.integer)) and n_save >= 1):
+            raise ValueError(f"lift: `n_save` must be a positive int, got {n_save!r}.")
+        ts = jnp.linspace(0.0, 1.0, int(n_save), dtype=dtype)
+    else:
+        ts = as_float(ts).astype(dtype)
+        if ts.ndim != 1 or ts.shape[0] < 1:
+            raise ValueError(
+                f"lift: `ts` must be a non-empty 1-d array, got {ts.shape}."
+            )
+        if not isinstance(ts, jax.core.Tracer):
+            tsn = np.asarray(ts)
+            if np.any(tsn < 0) or np.any(tsn > 1) or np.any(np.diff(tsn) < 0):
+                raise ValueError("lift: `ts` must be increasing and lie in [0, 1].")
+    rtol_d, atol_d = _default_tols(dtype)
+    rtol = rtol_d if rtol is None else rtol
+    atol = atol_d if atol is None else atol
+    if curve_tol is None:
+        curve_tol = 1e-8 if dtype == jnp.float64 else 1e-4
+
+    # Non-finite inputs: integrate a harmless stand-in (all inexact inputs set to 1),
+    # report `nonfinite_input`, and return NaN.
+    finite = _all_finite((p0.coords, curve, pair))
+    stand_in = lambda tree: jax.tree_util.tree_map(
+        lambda x: (
+            jnp.where(finite, x, jnp.ones_like(x)) if eqx.is_inexact_array(x) else x
+        ),
+        tree,
+    )
+    p0 = Config(stand_in(p0.coords), p0.charts)
+    curve, pair = stand_in(curve), stand_in(pair)
+
+    problem = _Problem(pair, curve, p0.charts[cb], cb, float(chart_margin))
+    t0 = jnp.zeros((), dtype)
+    t1 = jnp.ones((), dtype)
+
+    # The curve must start at p0's contact point on its body.
+    surf_c = problem.surf_c
+    x_curve = curve.point(surf_c, problem.c0, t0)
+    x_p0 = surf_c.embed((p0.u1, p0.u2)[cb], problem.c0)
+    mismatch = ~(safe_norm(x_curve - x_p0) <= curve_tol * (1.0 + safe_norm(x_p0)))
+
+    z0 = jnp.concatenate(
+        [(p0.u1, p0.u2)[problem.ob], p0.psi[None], jnp.zeros((1,), dtype)]
+    )
+    y0 = (z0, p0.charts.astype(dtype))
+    y0, _, outside0 = problem.switch(t0, y0)
+    state0, charts0, _ = problem.state5(t0, y0)
+    p_start = Config(state0, charts0)
+    start_status = jnp.maximum(
+        _point_status(pair.obj1, p_start.u1, p_start.chart1),
+        _point_status(pair.obj2, p_start.u2, p_start.chart2),
+    )
+
+    inner = diffrax.Tsit5() if solver is None else solver
+    if isinstance(inner, _ChartSwitching):
+        inner = inner.solver
+    wrapped = _ChartSwitching(inner)
+    jump_ts = curve.jump_ts
+    if stepsize_controller is None:
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
+    else:
+        controller = stepsize_controller
+    if jump_ts is not None and isinstance(
+        controller, diffrax.AbstractAdaptiveStepSizeController
+    ):
+        controller = diffrax.ClipStepSizeController(
+            controller, jump_ts=jnp.asarray(jump_ts, dtype)
+        )
+    saveat = diffrax.SaveAt(ts=ts, t1=True)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(problem.vector_field),
+        wrapped,
+        t0=t0,
+        t1=t1,
+        dt0=dt0,
+        y0=y0,
+        args=problem,
+        saveat=saveat,
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        throw=False,
+    )
+    ts_all = jnp.concatenate([ts, t1[None]])
+    states, charts, poses, omega, length = jax.vmap(problem.outputs)(ts_all, sol.ys)
+    fstate, fcharts, flength = states[-1], charts[-1], length[-1]
+    states, charts, poses, omega, length = (
+        x[:-1] for x in (states, charts, poses, omega, length)
+    )
+
+    # Result codes, most specific first.
+    dres = sol.result
+    res = RESULTS.successful
+    not_ok = dres != diffrax.RESULTS.successful
+    res = RESULTS.where(not_ok, RESULTS.chart_singular, res)
+    res = RESULTS.where(
+        dres == diffrax.RESULTS.max_steps_reached, RESULTS.max_steps, res
+    )
+    res = RESULTS.where(dres == diffrax.RESULTS.breakdown, RESULTS.outside_domain, res)
+    nonfinite_out = ~(
+        jnp.all(jnp.isfinite(states))
+        & jnp.all(jnp.isfinite(poses))
+        & jnp.all(jnp.isfinite(omega))
+        & jnp.all(jnp.isfinite(fstate))
+    )
+    res = RESULTS.where(
+        (res == RESULTS.successful) & nonfinite_out, RESULTS.chart_singular, res
+    )
+    res = RESULTS.where(start_status == 3, RESULTS.chart_singular, res)
+    res = RESULTS.where((start_status == 2) | outside0, RESULTS.outside_domain, res)
+    res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
+
+    nan = lambda x: jnp.where(finite, x, jnp.nan)
+    traj = Trajectory(
+        ts=ts,
+        states=nan(states),
+        charts=charts,
+        poses=nan(poses),
+        omega=nan(omega),
+        length=nan(length),
+        final_state=nan(fstate),
+        final_charts=fcharts,
+        final_length=nan(flength),
+        result=res,
+        num_steps=sol.stats["num_steps"],
+    )
+    if throw:
+        traj = res.error_if(traj, res != RESULTS.successful)
+    return traj
+
+
+# ------------------------------------------------------------------- batches
+
+
+def _batch_size(tree) -> int:
+    sizes = {
+        x.shape[0]
+        for x in jax.tree_util.tree_leaves(tree)
+        if eqx.is_array(x) and x.ndim > 0
+    }
+    if len(sizes) != 1:
+        raise ValueError(
+            "lift_many: every array of the batched curves must have the same leading "
+            f"(batch) axis, found sizes {sorted(sizes)}. Build a batch with "
+            "eqx.filter_vmap(jr.curves.Polyline)(vertices) or pass a list of curves."
+        )
+    return sizes.pop()
+
+
+def _stack(curves):
+    if isinstance(curves, (list, tuple)):
+        curves = [as_curve(c) for c in curves]
+        if not curves:
+            raise ValueError("lift_many: got an empty list of curves.")
+        arrays = [eqx.filter(c, eqx.is_array) for c in curves]
+        static = eqx.filter(curves[0], eqx.is_array, inverse=True)
+        stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *arrays)
+        return eqx.combine(stacked, static)
+    if isinstance(curves, AbstractCurve):
+        return curves
+    raise TypeError(
+        "lift_many: `curves` must be a batched jr.curves curve (leading batch axis on "
+        f"its arrays) or a list of curves, got {type(curves).__name__}."
+    )
+
+
+@eqx.filter_jit
+def _chart_lengths(curves):
+    """Cheap work estimate per curve: length of a 33-point polygon through it."""
+
+    def one(c):
+        ts = jnp.linspace(0.0, 1.0, 33, dtype=jnp.result_type(float))
+        q = jax.vmap(c)(ts)
+        return jnp.sum(safe_norm(jnp.diff(q, axis=0)))
+
+    return eqx.filter_vmap(one)(curves)
+
+
+@eqx.filter_jit
+def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
+    """`lax.map` over chunks of `vmap(lift)`, one independent loop per device."""
+
+    def run(p0s, curves):
+        # Local shapes: (1, n_chunks, chunk, ...) -> map over chunks.
+        def chunk(args):
+            p, c = args
+            return eqx.filter_vmap(
+                lambda p, c: lift(pair, p, c, on, ts=ts, throw=False, **options)
+            )(p, c)
+
+        squeeze = lambda x: x[0] if eqx.is_array(x) else x
+        p0s, curves = jax.tree_util.tree_map(squeeze, (p0s, curves))
+        out = jax.lax.map(chunk, (p0s, curves))
+        return jax.tree_util.tree_map(lambda x: x[None] if eqx.is_array(x) else x, out)
+
+    if mesh is None:
+        return run(p0s, curves)
+    arrays, static = eqx.partition((p0s, curves), eqx.is_array)
+    spec = jax.sharding.PartitionSpec("devices")
+
+    def sharded(arrays):
+        out = run(*eqx.combine(arrays, static))
+        return eqx.filter(out, eqx.is_array)
+
+    out_struct = eqx.filter_eval_shape(run, p0s, curves)
+    out_static = eqx.filter(out_struct, eqx.is_array, inverse=True)
+    out = jax.shard_map(
+        sharded,
+        mesh=mesh,
+        in_specs=(jax.tree_util.tree_map(lambda _: spec, arrays),),
+        out_specs=jax.tree_util.tree_map(
+            lambda _: spec, eqx.filter(out_struct, eqx.is_array)
+        ),
+        check_vma=False,
+    )(arrays)
+    return eqx.combine(out, out_static)
+
+
+def lift_many(
+    pair: ContactPair,
+    p0: Any,
+    curves: Any,
+    on: Literal["obj1", "obj2"] = "obj2",
+    *,
+    chunk_size: int = 256,
+    balance: bool = True,
+    devices: Any = None,
+    ts: ArrayLike | None = None,
+    n_save: int = 2,
+    throw: bool = True,
+    **options,
+) -> Trajectory:
+    """Lift a large batch of curves: `jax.vmap(jr.lift)` over chunks of `chunk_size`
+    curves (`jax.lax.map`, so memory stays bounded by one chunk per device), run
+    data-parallel over `devices` (default: all JAX devices) with `jax.shard_map`.
+
+    **Arguments:**
+
+    - `pair`: one `jr.ContactPair` for the whole batch.
+    - `p0`: one configuration for all curves, or a batch: `Config` with `coords`
+      (B, 5) and `charts` (B, 2), or an array (B, 5).
+    - `curves`: a batched curve (every array field with a leading axis B, e.g.
+      `eqx.filter_vmap(jr.curves.Polyline)(vertices)` for vertices (B, V, 2)) or a
+      list of curves of one kind and shape.
+    - `balance`: sort the curves by a cheap work estimate (the length of a 33-point
+      polygon through each curve) before chunking, so that the curves of one chunk
+      take similar numbers of solver steps (a vmapped solve runs until its slowest
+      element is done); results are returned in the input order.
+    - `ts`, `n_save`: save times, as in `lift` (default: only `t = 0` and `t = 1`).
+    - `throw`: raise after the whole batch has run if any lift failed, naming how
+      many and the first index; with `throw=False` read `result` per element.
+    - `**options`: any other keyword argument of `jr.lift` (solver, tolerances, ...).
+
+    **Returns:** a `jr.Trajectory` whose fields have a leading batch axis B. The
+    results do not depend on the number of devices (the chunks are the same).
+    """
+    if not isinstance(pair, ContactPair):
+        raise TypeError(
+            f"lift_many: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
+        )
+    for bad in ("throw", "ts", "n_save"):
+        options.pop(bad, None)
+    curves = _stack(curves)
+    B = _batch_size(curves)
+    if isinstance(p0, Config):
+        coords, charts = p0.coords, p0.charts
+    else:
+        coords = as_float(p0)
+        charts = jnp.zeros(coords.shape[:-1] + (2,), jnp.int32)
+    if coords.ndim == 1:
+        coords = jnp.broadcast_to(coords, (B,) + coords.shape)
+        charts = jnp.broadcast_to(charts, (B, 2))
+    if coords.shape != (B, 5) or charts.shape != (B, 2):
+        raise ValueError(
+            f"lift_many: p0 must be one configuration or a batch of {B}, got coords "
+            f"{coords.shape} and charts {charts.shape}."
+        )
+    dtype = coords.dtype
+    if ts is None:
+        ts = jnp.linspace(0.0, 1.0, int(n_save), dtype=dtype)
+    ts = as_float(ts).astype(dtype)
+
+    devices = jax.devices() if devices is None else list(devices)
+    n_dev = len(devices)
+    chunk_size = int(max(1, min(chunk_size, -(-B // n_dev))))
+    per = n_dev * chunk_size
+    Bp = -(-B // per) * per
+    if balance and B > chunk_size:
+        order = np.argsort(np.asarray(_chart_lengths(curves)), kind="stable")
+    else:
+        order = np.arange(B)
+    order = np.concatenate([order, np.full(Bp - B, order[0])])
+
+    def arrange(x):
+        x = jnp.asarray(x)[order]
+        return x.reshape((n_dev, Bp // per, chunk_size) + x.shape[1:])
+
+    p0s = Config(arrange(coords), arrange(charts))
+    cs = jax.tree_util.tree_map(lambda x: arrange(x) if eqx.is_array(x) else x, curves)
+    if n_dev > 1:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("devices",))
+        sharding = jax.sharding.NamedSharding(
+            mesh, jax.sharding.PartitionSpec("devices")
+        )
+        p0s, cs = jax.tree_util.tree_map(
+            lambda x: jax.device_put(x, sharding) if eqx.is_array(x) else x, (p0s, cs)
+        )
+    else:
+        mesh = None
+    out = _lift_chunked(pair, p0s, cs, ts, on, options, mesh)
+    inverse = np.empty(B, np.int64)
+    inverse[order[:B]] = np.arange(B)
+
+    def restore(x):
+        if not eqx.is_array(x):
+            return x
+        x = x.reshape((Bp,) + x.shape[3:])
+        return jnp.take(x, jnp.asarray(inverse), axis=0)
+
+    traj = jax.tree_util.tree_map(restore, out)
+    if throw:
+        codes = np.asarray(traj.result._value)
+        bad = np.nonzero(codes != RESULTS.successful._value)[0]
+        if bad.size:
+            raise RuntimeError(
+                f"lift_many: {bad.size} of {B} lifts failed (first: index {bad[0]}): "
+                f"{_message(int(codes[bad[0]]))} Pass throw=False to get per-element "
+                "result codes."
+            )
+    return traj
+
+
+def _message(code: int) -> str:
+    return RESULTS._index_to_message[code]

@@ -1,0 +1,14 @@
+"""Contact curves for `jr.lift`: `jr.curves.Polyline`, `Circle`, `Arc`, `FourierLoop`,
+`Spline`, `Geodesic`, `UserCurve` (any jit-able `t -> q(t)`)."""
+
+from ._curves import (
+    AbstractCurve as AbstractCurve,
+    Arc as Arc,
+    Circle as Circle,
+    FourierLoop as FourierLoop,
+    Geodesic as Geodesic,
+    Polyline as Polyline,
+    Spline as Spline,
+    UserCurve as UserCurve,
+    as_curve as as_curve,
+)
