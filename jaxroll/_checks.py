@@ -34,12 +34,12 @@ class PoseCheck(eqx.Module):
         return jnp.max(self.spin) / jnp.maximum(jnp.max(self.speed), 1e-300)
 
 
-def pose_check(pair: ContactPair, trajectory) -> PoseCheck:
+def pose_check(pair: ContactPair, trajectory, corners=None) -> PoseCheck:
     """No-slip / no-spin check of `trajectory` (a `jr.Trajectory`, or anything with
-    `ts`, `states`, `charts`, `poses`) by central differences of its poses.
-
-    Corners of piecewise-smooth paths are fine: the one-sided derivatives both give
-    zero slip and zero spin, and so does their average."""
+    `ts`, `states`, `charts`, `poses`) by central differences of its poses: O(dt^2)
+    on smooth pieces. A stencil that straddles a corner of the path (where the
+    rolling axis jumps) is only O(dt) accurate; pass the corner times `corners`
+    (e.g. a polyline's `jump_ts`) to leave those samples out (reported as 0)."""
     ts = trajectory.ts
     g = trajectory.poses
 
@@ -60,4 +60,9 @@ def pose_check(pair: ContactPair, trajectory) -> PoseCheck:
     n2 = F2[1:-1, :, 2]
     spin = jnp.abs(jnp.sum(w * n2, -1))
     speed = safe_norm((c2[2:] - c2[:-2]) / dt[:, 0])
+    if corners is not None:
+        c = jnp.asarray(corners, ts.dtype).reshape(-1)
+        straddle = (ts[:-2, None] < c[None, :]) & (c[None, :] < ts[2:, None])
+        keep = ~jnp.any(straddle, axis=1)
+        slip, spin = jnp.where(keep, slip, 0.0), jnp.where(keep, spin, 0.0)
     return PoseCheck(slip=slip, spin=spin, speed=speed)

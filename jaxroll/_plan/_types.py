@@ -85,6 +85,16 @@ class Plan(eqx.Module):
     def inputs(self) -> Array:
         return self.trajectory.omega
 
+    @property
+    def corner_ts(self):
+        """Curve times of the corners of the plan's path (the knots of its polyline),
+        for `jr.pose_check(pair, plan.trajectory, plan.corner_ts)`."""
+        import numpy as np
+
+        n = sum(s.curve.vertices.shape[-2] for s in self.segments)
+        n -= max(len(self.segments) - 1, 0)
+        return np.linspace(0.0, 1.0, max(n, 2))[1:-1]
+
     def save(self, path) -> None:
         """Write the plan to `path` (JSON if it ends in `.json`, else NPZ); read it
         back with `jr.load_plan`."""

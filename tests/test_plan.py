@@ -1,0 +1,245 @@
+"""Planning (issue 5): Algorithm 4.1 for the ball, flat convex obj1, any pair, design,
+export. Each plan is checked physically (pose no-slip/no-spin by finite differences
+of its poses) and by its end pose against pf's, not only by its own error field."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxroll as jr
+from jaxroll._plan import _ball as B
+from jaxroll._plan._ball_plan import ball_plan_polylines, holonomy_search
+
+FLOAT64 = jax.config.jax_enable_x64
+
+pytestmark = pytest.mark.skipif(not FLOAT64, reason="planning tolerances are float64")
+
+BALL = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+LIFT = eqx.filter_jit(jr.lift)
+CORNERS = np.linspace(0, 1, 22)[1:-1]  # knots of a ball plan's 22-vertex polyline
+
+
+@jax.jit
+def end_pose_errors(trajectories, p0s, pfs):
+    def one(tr, p0, pf):
+        a = jnp.max(jnp.abs(tr.poses[0] - BALL.pose(p0, check=False)))
+        b = jnp.max(jnp.abs(tr.poses[-1] - BALL.pose(pf, check=False)))
+        chk = jr.pose_check(BALL, tr, CORNERS)
+        return a, b, chk.max_slip, chk.max_spin
+
+    return jax.vmap(one)(trajectories, p0s, pfs)
+
+
+def random_configs(seed, n, u1_box=(1.3, 3.0), u2_scale=1.0):
+    rng = np.random.default_rng(seed)
+    u1 = rng.uniform(-1, 1, (n, 2)) * np.asarray(u1_box)
+    u2 = rng.normal(0, u2_scale, (n, 2))
+    psi = rng.uniform(-np.pi, np.pi, (n, 1))
+    return jnp.asarray(np.concatenate([u1, u2, psi], 1))
+
+
+@pytest.fixture(scope="module")
+def ball_batch():
+    p0s, pfs = random_configs(1, 100), random_configs(2, 100)
+    # dense samples: the finite-difference pose check is O(dt^2)
+    plans = jr.plan_many(BALL, p0s, pfs, n_save=3201)
+    return p0s, pfs, plans
+
+
+def test_step2b_roots():
+    # MATH.md section 7: l = 0.3, 0.7, 1.2 give x = 0.398379, 0.842114, 1.286058.
+    for l, x in [(0.3, 0.398379), (0.7, 0.842114), (1.2, 1.286058)]:
+        got = float(B.step2b_x(jnp.asarray(l)))
+        assert abs(got - x) < 1e-6
+        assert abs(2 * got - 2 * np.arctan(2 * got / np.pi) - l) < 1e-13
+
+
+def test_holonomy_family_matches_lift():
+    # The Step 3 family's closed-form holonomy equals the diffrax lift's psi change,
+    # and the loop closes on the ball and in the plane.
+    for s in [0.2, -0.7, 1.3]:
+        h = float(B.loop_holonomy(jnp.asarray(s), jnp.asarray(1.0)))
+        verts = B.step3_loop(
+            jnp.eye(3), jnp.abs(jnp.asarray(s)), jnp.asarray(s), 1.0, jnp.zeros(2)
+        )
+        p0 = jr.Config(jnp.array([0.0, 0.0, 0.0, 0.0, 0.0]))
+        tr = LIFT(BALL, p0, jr.curves.Polyline(verts), rtol=1e-12, atol=1e-12)
+        end = jr._lift.rechart(BALL, tr.final, p0.charts)
+        assert np.allclose(np.asarray(end.coords[:4]), 0.0, atol=1e-9)
+        dpsi = float(jr._misc.wrap_angle(end.psi - p0.psi))
+        assert abs(dpsi - h) < 1e-9
+
+
+def test_holonomy_search_hits_targets():
+    deltas = jnp.array([1e-10, 0.3, -1.0, 2.5, -3.1])
+
+    @jax.jit
+    def residual(delta):
+        s = holonomy_search(delta, jnp.asarray(1.0))
+        return jr._misc.wrap_angle(B.loop_holonomy(s, jnp.asarray(1.0)) - delta)
+
+    assert float(jnp.max(jnp.abs(jax.vmap(residual)(deltas)))) < 1e-12
+
+
+def test_ball_100_random_plans(ball_batch):
+    p0s, pfs, plans = ball_batch
+    ok = np.asarray(plans.result._value) == 0
+    assert ok.all(), f"{(~ok).sum()} plans not converged"
+    err = np.asarray(plans.error)
+    assert err.max() <= 1e-9
+    # independent of the plan's own bookkeeping: start and end poses, and physics
+    start, end, slip, spin = end_pose_errors(plans.trajectory, p0s, pfs)
+    assert float(start.max()) < 1e-12
+    assert float(end.max()) < 1e-8
+    assert float(slip.max()) < 2e-4
+    assert float(spin.max()) < 2e-4
+
+
+def test_pose_check_detects_slip():
+    # The check is not vacuous: a trajectory whose poses slide fails it.
+    tr = LIFT(
+        BALL, jnp.zeros(5), jr.curves.Polyline(jnp.array([[0.0, 0.0], [1.0, 0.0]]))
+    )
+    shift = jnp.zeros_like(tr.poses).at[:, 0, 3].set(0.3 * tr.ts)
+    bad = eqx.tree_at(lambda t: t.poses, tr, tr.poses + shift)
+    chk = jr.pose_check(BALL, bad)
+    assert float(chk.max_slip) > 0.1
+
+
+def test_single_plan_matches_batched(ball_batch):
+    p0s, pfs, plans = ball_batch
+    one = jr.plan(BALL, p0s[3], pfs[3], n_save=3201)
+    assert one.status == "converged"
+    assert np.allclose(one.trajectory.states, plans.trajectory.states[3], atol=1e-12)
+    assert [s.role for s in one.segments] == [
+        "step 1",
+        "bracket",
+        "bracket",
+        "bracket",
+        "holonomy",
+    ]
+    assert 0 < float(one.length) == pytest.approx(float(plans.length[3]))
+
+
+def test_closed_form_prediction(ball_batch):
+    # Algorithm 4.1's closed-form roll predicts the same end as the diffrax lift.
+    p0s, pfs, plans = ball_batch
+    for i in range(5):
+        _, pred = ball_plan_polylines(BALL, jr.Config(p0s[i]), jr.Config(pfs[i]))
+        assert float(jr.config_error(BALL, pred, pfs[i])) < 1e-12
+
+
+def test_ball_radius_two_and_chart1_target():
+    pair = jr.ContactPair(jr.Sphere(2.0), jr.Plane())
+    p0 = jr.Config(jnp.array([0.2, 0.1, 0.0, 0.0, 0.0]))
+    pf = jr.Config(jnp.array([0.3, -0.4, 1.0, 2.0, 1.0]), charts=(1, 0))
+    res = jr.plan(pair, p0, pf)
+    assert res.status == "converged" and float(res.error) <= 1e-9
+    assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-8
+
+
+def test_deterministic():
+    a = jr.plan(BALL, jnp.zeros(5), jnp.array([0.5, 1.0, 2.0, -1.0, 0.3]))
+    b = jr.plan(BALL, jnp.zeros(5), jnp.array([0.5, 1.0, 2.0, -1.0, 0.3]))
+    assert np.array_equal(
+        np.asarray(a.trajectory.states), np.asarray(b.trajectory.states)
+    )
+
+
+@pytest.mark.parametrize(
+    "pf, match",
+    [
+        (jnp.array([jnp.nan, 0, 0, 0, 0]), "NaN"),
+        (jnp.array([2.0, 0, 0, 0, 0]), "outside its chart"),
+        (jnp.array([0.0, 0, 0, 0]), r"shape \(5,\)"),
+    ],
+)
+def test_bad_targets(pf, match):
+    with pytest.raises(ValueError, match=match):
+        jr.plan(BALL, jnp.zeros(5), pf)
+
+
+def test_bad_chart_index():
+    with pytest.raises(ValueError, match="chart 3"):
+        jr.plan(BALL, jnp.zeros(5), jr.Config(jnp.zeros(5), charts=(3, 0)))
+
+
+def test_export_roundtrip(tmp_path, ball_batch):
+    res = jr.plan(BALL, jnp.zeros(5), jnp.array([0.5, 1.0, 2.0, -1.0, 0.3]), n_save=101)
+    for name in ["plan.json", "plan.npz"]:
+        path = tmp_path / name
+        res.save(path)
+        back = jr.load_plan(path)
+        assert back.status == "converged"
+        assert np.array_equal(
+            np.asarray(back.trajectory.poses), np.asarray(res.trajectory.poses)
+        )
+        assert np.array_equal(
+            np.asarray(back.trajectory.charts), np.asarray(res.trajectory.charts)
+        )
+        assert [s.role for s in back.segments] == [s.role for s in res.segments]
+        assert float(back.error) == float(res.error)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="not a jaxroll plan"):
+        jr.load_plan(bad)
+
+
+# ---------------------------------------------------------- other pairs (few)
+
+
+def test_ellipsoid_on_plane():
+    pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    p0 = jnp.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    pf = jnp.array([-0.5, 1.0, 1.0, -1.0, -2.0])
+    res = jr.plan(pair, p0, pf)
+    assert res.status == "converged", res.message
+    assert float(res.error) <= 1e-8
+    assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-7
+    chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
+    assert float(chk.max_slip) < 1e-3 and float(chk.max_spin) < 1e-3
+
+
+def test_ball_on_ball():
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    p0 = jnp.array([0.1, 0.2, 0.3, -0.2, 0.5])
+    pf = jnp.array([-0.4, 0.6, 0.8, 0.5, -1.0])
+    res = jr.plan(pair, p0, pf)
+    assert res.status == "converged", res.message
+    assert float(res.error) <= 1e-8
+    assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-7
+    chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
+    assert float(chk.max_slip) < 1e-3 and float(chk.max_spin) < 1e-3
+
+
+def test_design_loop_holonomy():
+    d = jr.design_loop(BALL, jnp.zeros(5), holonomy=0.8, steps=40, restarts=4)
+    assert d.result == jr.RESULTS.successful
+    # independent: re-lift the designed loop tightly; closed on the ball, psi + 0.8
+    tr = LIFT(BALL, jnp.zeros(5), d.curve, rtol=1e-12, atol=1e-12)
+    end = jr._lift.rechart(BALL, tr.final, (0, 0))
+    assert np.allclose(np.asarray(end.coords[:4]), 0.0, atol=1e-7)
+    assert abs(float(jr._misc.wrap_angle(end.psi - 0.8))) < 1e-7
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "pair",
+    [
+        jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()),
+        jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)),
+    ],
+    ids=["ellipsoid-plane", "ball-ball"],
+)
+def test_50_random_pairs(pair):
+    p0s, pfs = random_configs(5, 50, u2_scale=0.5), random_configs(6, 50, u2_scale=0.5)
+    good = 0
+    for p0, pf in zip(p0s, pfs):
+        res = jr.plan(pair, p0, pf)
+        if res.status == "converged" and float(res.error) <= 1e-8:
+            chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
+            assert float(chk.max_slip) < 5e-3 and float(chk.max_spin) < 5e-3
+            good += 1
+    assert good >= 48, f"{good}/50 converged"
