@@ -31,6 +31,6 @@ from ._surface import (
     Torus as Torus,
 )
 
-from . import curves as curves
+from . import curves as curves, viz as viz
 
 __version__ = "0.1.0"
