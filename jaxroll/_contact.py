@@ -10,11 +10,10 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, ArrayLike, Int
 
-from ._custom_types import Point
+from ._custom_types import Pose, State
 from ._geometry import Geometry, geometry_status, local_geometry
 from ._misc import as_float, det2, eps, inv2, j2, q_psi, rot_psi, safe_norm
 from ._surface import AbstractSurface, Plane, _check_positive, _param
@@ -27,7 +26,7 @@ class Config(eqx.Module):
     A plain length-5 array is accepted wherever a `Config` is, meaning charts (0, 0).
     """
 
-    coords: Float[Array, " n"]
+    coords: State
     charts: Int[Array, "2"]
 
     def __init__(self, coords: ArrayLike, charts: ArrayLike = (0, 0)):
@@ -141,11 +140,13 @@ class ContactPair(eqx.Module):
                 raise ValueError("ContactPair: jr.Disk rolls on jr.Plane() only.")
         elif not isinstance(obj1, AbstractSurface):
             raise TypeError(
-                f"ContactPair: obj1 must be a jaxroll surface, got {type(obj1).__name__}."
+                "ContactPair: obj1 must be a jaxroll surface, got "
+                f"{type(obj1).__name__}."
             )
         if not isinstance(obj2, AbstractSurface):
             raise TypeError(
-                f"ContactPair: obj2 must be a jaxroll surface, got {type(obj2).__name__}."
+                "ContactPair: obj2 must be a jaxroll surface, got "
+                f"{type(obj2).__name__}."
             )
         self.obj1 = obj1
         self.obj2 = obj2
@@ -185,8 +186,8 @@ class ContactPair(eqx.Module):
         fin = jnp.isfinite(p.psi)
         s = jnp.where(s1 != 0, s1, s2)
         s = jnp.where(fin, s, 1)
-        krel = g1.curvature + _tilde(g2.curvature, p.psi)
-        bad = _relative_curvature_bad(krel)
+        k2t = _tilde(g2.curvature, p.psi)
+        bad = _relative_curvature_bad(g1.curvature + k2t, g1.curvature, k2t)
         return jnp.where((s == 0) & bad, 4, s).astype(jnp.int32)
 
     def _checked(self, p: Config, x):
@@ -236,23 +237,28 @@ class ContactPair(eqx.Module):
         p = self.config(p)
         omega = as_float(omega)
         if omega.shape != (3,):
-            raise ValueError(f"velocity: `omega` must have shape (3,), got {omega.shape}.")
+            raise ValueError(
+                f"velocity: `omega` must have shape (3,), got {omega.shape}."
+            )
         v = jnp.zeros_like(omega) if v is None else as_float(v)
         if v.shape != (3,):
             raise ValueError(f"velocity: `v` must have shape (3,), got {v.shape}.")
         dtype = jnp.result_type(p.coords, omega, v)
         omega, v = omega.astype(dtype), v.astype(dtype)
-        v = eqx.error_if(
-            v,
-            jnp.abs(v[2]) > 0,
-            "velocity: the normal slip v[2] must be 0: the bodies stay in contact.",
-        )
-        if self.is_disk:
-            omega = eqx.error_if(
-                omega,
-                jnp.abs(omega[0]) > 0,
-                "velocity: the disk stays upright, so omega[0] (tipping) must be 0.",
+        if check:
+            v = eqx.error_if(
+                v,
+                jnp.abs(v[2]) > 0,
+                "velocity: the normal slip v[2] must be 0: the bodies stay in contact.",
             )
+        if self.is_disk:
+            if check:
+                omega = eqx.error_if(
+                    omega,
+                    jnp.abs(omega[0]) > 0,
+                    "velocity: the disk stays upright, so omega[0] (tipping) must be "
+                    "0.",
+                )
             r = self.obj1.radius.astype(dtype)
             R = rot_psi(p.psi)
             du1 = -omega[1]
@@ -273,17 +279,21 @@ class ContactPair(eqx.Module):
     # --------------------------------------------------------------------- poses
 
     def contact_frames(self, p) -> tuple[Array, Array, Array, Array]:
-        """`(F1, c1, F2, c2)`: contact frames (3, 3) and points (3,) in each body."""
+        """`(F1, c1, F2, c2)`: contact frames (3, 3) and points (3,) in each body.
+
+        Only first derivatives of the charts enter (the same frames as
+        `jr.geometry`), so differentiating the pose costs one order less than
+        differentiating the forms."""
         p = self.config(p)
+        c2, F2 = _point_frame(self.obj2, p.u2, p.chart2)
         if self.is_disk:
             c1, t, n = self.obj1.rim(p.u1[0])
             F1 = jnp.stack([t, jnp.cross(n, t), n], axis=1)
-            g2 = local_geometry(self.obj2, p.u2, p.chart2)
-            return F1, c1, g2.frame, g2.point
-        g1, g2 = self.geometries(p)
-        return g1.frame, g1.point, g2.frame, g2.point
+            return F1, c1, F2, c2
+        c1, F1 = _point_frame(self.obj1, p.u1, p.chart1)
+        return F1, c1, F2, c2
 
-    def pose(self, p, *, check: bool = True) -> Float[Array, "4 4"]:
+    def pose(self, p, *, check: bool = True) -> Pose:
         """Relative pose of obj1 in obj2's frame (MATH.md section 2), a (4, 4)
         homogeneous matrix mapping obj1 body coordinates to obj2 coordinates:
         `R12 = F2 Q(psi)^T F1^T`, `o12 = c2 - R12 c1`."""
@@ -305,11 +315,13 @@ class ContactPair(eqx.Module):
         in which the bodies touch. Contact points are found by a grid start over each
         of obj1's charts and Levenberg-Marquardt (optimistix) on
         `g f1(q1) = f2(q2)`, `R12 n1 = -n2`; then each point is moved to its best chart
-        (or to `charts` if given). Raises if `g` is not a pose in contact (residual
+        (or to `charts` (2,) if given; it may be traced). Raises if `g` is not a pose in contact (residual
         above `tol`)."""
         g = as_float(g)
         if g.shape != (4, 4):
-            raise ValueError(f"config_from_pose: `g` must have shape (4, 4), got {g.shape}.")
+            raise ValueError(
+                f"config_from_pose: `g` must have shape (4, 4), got {g.shape}."
+            )
         if self.is_disk:
             return _disk_config_from_pose(self, g, charts)
         dtype = g.dtype
@@ -317,15 +329,19 @@ class ContactPair(eqx.Module):
         R12, o12 = g[:3, :3], g[:3, 3]
         obj1, obj2 = self.obj1, self.obj2
 
-        def solve(i1: int):
-            # obj1 points in obj2's frame; start from the closest grid pair.
-            (ulo, vlo), (uhi, vhi) = _box(obj1, i1)
-            us = jnp.linspace(ulo, uhi, 18, dtype=dtype)[1:-1]
-            vs = jnp.linspace(vlo, vhi, 18, dtype=dtype)[1:-1]
+        def solve(i1):
+            # obj1's chart i1 is traced, so that one solver serves every chart (a
+            # Levenberg-Marquardt solve is the costly part to compile).
+            lo, hi = obj1._domain_arrays(i1, dtype)
+            lo, hi = jnp.maximum(lo, -10.0), jnp.minimum(hi, 10.0)
+            t = jnp.linspace(0.0, 1.0, 18, dtype=dtype)[1:-1]
+            us = lo[0] + t * (hi[0] - lo[0])
+            vs = lo[1] + t * (hi[1] - lo[1])
             grid = jnp.stack(jnp.meshgrid(us, vs, indexing="ij"), -1).reshape(-1, 2)
 
+            # obj1 points in obj2's frame; start from the closest grid pair.
             def score(q1):
-                x = R12 @ obj1._embed(q1, i1) + o12
+                x = R12 @ obj1.embed(q1, i1) + o12
                 q2 = obj2.inverse(x, 0)
                 return jnp.sum((obj2.embed(q2, 0) - x) ** 2), q2
 
@@ -334,11 +350,9 @@ class ContactPair(eqx.Module):
             y0 = jnp.concatenate([grid[k], q2s[k]])
 
             def residual(y, args):
-                g1 = local_geometry(obj1, y[:2], i1)
-                g2 = local_geometry(obj2, y[2:], 0)
-                return jnp.concatenate(
-                    [R12 @ g1.point + o12 - g2.point, R12 @ g1.normal + g2.normal]
-                )
+                c1, F1 = _point_frame(obj1, y[:2], i1)
+                c2, F2 = _point_frame(obj2, y[2:], 0)
+                return jnp.concatenate([R12 @ c1 + o12 - c2, R12 @ F1[:, 2] + F2[:, 2]])
 
             sol = optx.least_squares(
                 residual,
@@ -348,20 +362,15 @@ class ContactPair(eqx.Module):
                 throw=False,
             )
             res = safe_norm(residual(sol.value, None))
-            return sol.value, res
+            return sol.value, jnp.where(jnp.isfinite(res), res, jnp.inf)
 
-        best = None
-        for i1 in range(obj1.num_charts):
-            y, res = solve(i1)
-            if best is None:
-                best = (y, res, jnp.asarray(i1, jnp.int32))
-            else:
-                better = res < best[1]
-                best = (
-                    jnp.where(better, y, best[0]),
-                    jnp.where(better, res, best[1]),
-                    jnp.where(better, i1, best[2]).astype(jnp.int32),
-                )
+        if obj1.num_charts == 1:
+            y, res = solve(0)
+            best = (y, res, jnp.asarray(0, jnp.int32))
+        else:
+            ys, ress = jax.vmap(solve)(jnp.arange(obj1.num_charts, dtype=jnp.int32))
+            k = jnp.argmin(ress).astype(jnp.int32)
+            best = (ys[k], ress[k], k)
         y, res, c1 = best
         q1, q2 = y[:2], y[2:]
         c2 = jnp.asarray(0, jnp.int32)
@@ -369,11 +378,16 @@ class ContactPair(eqx.Module):
             c1n, q1 = obj1.best_chart(q1, c1)
             c2n, q2 = obj2.best_chart(q2, c2)
         else:
-            c1n, c2n = (jnp.asarray(c, jnp.int32) for c in np.asarray(charts))
+            charts = jnp.asarray(charts, jnp.int32)
+            if charts.shape != (2,):
+                raise ValueError(
+                    f"config_from_pose: `charts` must have shape (2,), got {charts.shape}."
+                )
+            c1n, c2n = charts[0], charts[1]
             q1 = obj1.transition(q1, c1, c1n)
             q2 = obj2.transition(q2, c2, c2n)
-        F1 = local_geometry(obj1, q1, c1n).frame
-        F2 = local_geometry(obj2, q2, c2n).frame
+        F1 = _point_frame(obj1, q1, c1n)[1]
+        F2 = _point_frame(obj2, q2, c2n)[1]
         # [x2 y2 n2] = R12 [x1 y1 n1] Q(psi) in obj2's frame.
         Qm = (R12 @ F1).T @ F2
         psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
@@ -387,6 +401,20 @@ class ContactPair(eqx.Module):
         return Config(coords, jnp.stack([c1n, c2n]))
 
 
+def _point_frame(surface: AbstractSurface, q: Array, chart) -> tuple[Array, Array]:
+    """`f(q)` and the Gaussian frame (3, 3) from first derivatives only: the contact
+    solver differentiates this once more, and the full jet would cost a third."""
+    f = lambda q: surface.embed(q, chart)
+    jac = jax.jacfwd(f)(q)
+    fu = jac[:, 0]
+    normal = jnp.cross(fu, jac[:, 1])
+    nn, nu = safe_norm(normal), safe_norm(fu)
+    sign = surface.orientation_sign(chart, dtype=q.dtype)
+    n = sign * normal / jnp.where(nn == 0, 1.0, nn)
+    x = fu / jnp.where(nu == 0, 1.0, nu)
+    return f(q), jnp.stack([x, jnp.cross(n, x), n], axis=1)
+
+
 def _box(surface, i, clip=10.0):
     lo, hi = surface.domain(i)
     return (max(lo[0], -clip), max(lo[1], -clip)), (min(hi[0], clip), min(hi[1], clip))
@@ -397,8 +425,13 @@ def _tilde(K2: Array, psi: Array) -> Array:
     return R @ K2 @ R
 
 
-def _relative_curvature_bad(krel: Array) -> Array:
+def _relative_curvature_bad(krel: Array, k1=None, k2t=None) -> Array:
+    # Scale by the bodies' own curvatures too, not by K1 + K2~ alone: for a ball in a
+    # cup of the same radius K1 + K2~ is rounding noise, whose own scale would pass.
     scale = jnp.max(jnp.abs(krel))
+    for k in (k1, k2t):
+        if k is not None:
+            scale = jnp.maximum(scale, jnp.max(jnp.abs(k)))
     d = det2(krel)
     tol = relative_curvature_tolerance(krel.dtype)
     return ~(jnp.abs(d) > tol * scale**2) | ~(scale > 0) | ~jnp.isfinite(d)
