@@ -9,6 +9,21 @@ from ._checks import PoseCheck as PoseCheck, pose_check as pose_check
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
 from ._geometry import Geometry as Geometry, geometry as geometry
 from ._holonomy import curvature_integral as curvature_integral, holonomy as holonomy
+from ._lie import (
+    ControllabilityReport as ControllabilityReport,
+    GrowthVector as GrowthVector,
+    LieBracket as LieBracket,
+    Reachability as Reachability,
+    SweepReport as SweepReport,
+    controllability as controllability,
+    growth_vector as growth_vector,
+    hall_basis as hall_basis,
+    lie_bracket as lie_bracket,
+    lie_frame as lie_frame,
+    rank_sweep as rank_sweep,
+    reachability as reachability,
+    sample_configs as sample_configs,
+)
 from ._lift import (
     Trajectory as Trajectory,
     lift as lift,
