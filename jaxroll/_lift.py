@@ -237,12 +237,12 @@ class _Problem(eqx.Module):
             e_c = inf
         return e_o, e_c
 
-    def switch(self, t, y):
+    def switch(self, t, y, edges=None):
         """Move contact points near the edge of their chart to a better chart.
         Returns `(y, switched, outside)`."""
         z, cf = y
         q_o, psi, s, d_o, d_c = self.split(y)
-        e_o, e_c = self.edges(t, y)
+        e_o, e_c = self.edges(t, y) if edges is None else edges
         need_o = (e_o < self.margin) if self.surf_o.num_charts > 1 else False
         need_c = (e_c < self.margin) if self.surf_c.num_charts > 1 else False
         need = jnp.asarray(need_o | need_c)
@@ -305,8 +305,9 @@ class _Problem(eqx.Module):
         """One saved row: the state in charts away from their edges, the pose (as
         `pair.pose`) and the rolling inputs (MATH.md section 5)."""
         finite = jnp.all(jnp.isfinite(y[0])) & jnp.all(jnp.isfinite(y[1]))
+        # Accepted steps end inside the domain of their chart (`_ChartSwitching`), so
+        # a saved row interpolated within a step is in its chart's domain too.
         y = jax.tree_util.tree_map(lambda x: jnp.where(finite, x, 0.0), y)
-        y, _, _ = self.switch(t, y)
         state, charts, s = self.state5(t, y)
         p = Config(state, charts)
         F1, c1, _ = frame_point(self.pair.obj1, p.u1, p.chart1)
@@ -376,13 +377,14 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         # chart's singular edge (a pole) the error estimate of a large step is not to
         # be trusted. Rejecting it makes the controller shorten the step; the next
         # accepted step end then switches chart.
-        q_o, _, _, d_o, _ = problem.split(y1)
-        unsafe = ~(problem.surf_o.edge_distance(q_o, d_o) >= 0)
-        y_error = (
-            jnp.where(unsafe, jnp.inf, y_error[0]),
-            y_error[1],
-        )
-        y1, switched, outside = problem.switch(t1, y1)
+        edges = problem.edges(t1, y1)
+        unsafe = jnp.zeros((), bool)
+        if problem.surf_o.num_charts > 1:
+            unsafe = unsafe | ~(edges[0] >= 0)
+        if problem.surf_c.num_charts > 1:
+            unsafe = unsafe | ~(edges[1] >= 0)
+        y_error = (jnp.where(unsafe, jnp.inf, y_error[0]), y_error[1])
+        y1, switched, outside = problem.switch(t1, y1, edges)
         if problem.can_switch:
             fresh = self.solver.init(terms, t1, t1, y1, args)
             solver_state = jax.tree_util.tree_map(
@@ -602,9 +604,8 @@ def lift(
         controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
     else:
         controller = stepsize_controller
-    if jump_ts is not None and isinstance(
-        controller, diffrax.AbstractAdaptiveStepSizeController
-    ):
+    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
+    if jump_ts is not None and adaptive:
         controller = diffrax.ClipStepSizeController(
             controller, jump_ts=jnp.asarray(jump_ts, dtype)
         )
@@ -614,7 +615,7 @@ def lift(
         wrapped,
         t0=t0,
         t1=t1,
-        dt0=dt0,
+        dt0=dt0 if dt0 is not None or not adaptive else 1.0 / 64,
         y0=y0,
         args=problem,
         saveat=saveat,
@@ -746,13 +747,14 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
         return eqx.filter(out, eqx.is_array)
 
     out_struct = eqx.filter_eval_shape(run, p0s, curves)
-    out_static = eqx.filter(out_struct, eqx.is_array, inverse=True)
+    is_struct = lambda x: isinstance(x, jax.ShapeDtypeStruct)
+    out_static = eqx.filter(out_struct, is_struct, inverse=True)
     out = jax.shard_map(
         sharded,
         mesh=mesh,
         in_specs=(jax.tree_util.tree_map(lambda _: spec, arrays),),
         out_specs=jax.tree_util.tree_map(
-            lambda _: spec, eqx.filter(out_struct, eqx.is_array)
+            lambda _: spec, eqx.filter(out_struct, is_struct)
         ),
         check_vma=False,
     )(arrays)
