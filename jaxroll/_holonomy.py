@@ -114,14 +114,14 @@ def curvature_integral(
         c = jnp.sum(gamma * t_weights[:, None], axis=0)
     else:
         c = as_float(center).astype(dtype)
-    rel = gamma - c
+    rel = gamma - c[None, :]
     cross = rel[:, 0] * dgamma[:, 1] - rel[:, 1] * dgamma[:, 0]
 
     def density(q):
         g = local_geometry(surface, q, chart)
         return det2(g.curvature) * det2(g.metric)
 
-    q = c + s_nodes[None, :, None] * rel[:, None, :]
+    q = c[None, None, :] + s_nodes[None, :, None] * rel[:, None, :]
     dens = jax.vmap(jax.vmap(density))(q)
     inner = jnp.sum(dens * (s_nodes * s_weights)[None, :], axis=1)
     return jnp.sum(inner * cross * t_weights)
