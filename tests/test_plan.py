@@ -110,9 +110,11 @@ def test_pose_check_detects_slip():
 
 def test_single_plan_matches_batched(ball_batch):
     p0s, pfs, plans = ball_batch
-    one = jr.plan(BALL, p0s[3], pfs[3], n_save=3201)
+    one = jr.plan(BALL, p0s[3], pfs[3])
     assert one.status == "converged"
-    assert np.allclose(one.trajectory.states, plans.trajectory.states[3], atol=1e-12)
+    assert np.allclose(
+        one.trajectory.final_state, plans.trajectory.final_state[3], atol=1e-12
+    )
     assert [s.role for s in one.segments] == [
         "step 1",
         "bracket",
@@ -126,9 +128,19 @@ def test_single_plan_matches_batched(ball_batch):
 def test_closed_form_prediction(ball_batch):
     # Algorithm 4.1's closed-form roll predicts the same end as the diffrax lift.
     p0s, pfs, plans = ball_batch
-    for i in range(5):
-        _, pred = ball_plan_polylines(BALL, jr.Config(p0s[i]), jr.Config(pfs[i]))
-        assert float(jr.config_error(BALL, pred, pfs[i])) < 1e-12
+
+    @jax.jit
+    @jax.vmap
+    def predicted_vs_lifted(p0, pf, final_state, final_charts):
+        _, pred = ball_plan_polylines(BALL, jr.Config(p0), jr.Config(pf))
+        lifted = jr.Config(final_state, final_charts)
+        return jr.config_error(BALL, pred, pf), jr.config_error(BALL, pred, lifted)
+
+    to_target, to_lift = predicted_vs_lifted(
+        p0s, pfs, plans.trajectory.final_state, plans.trajectory.final_charts
+    )
+    assert float(to_target.max()) < 1e-12
+    assert float(to_lift.max()) < 1e-9
 
 
 def test_ball_radius_two_and_chart1_target():
@@ -167,7 +179,7 @@ def test_bad_chart_index():
 
 
 def test_export_roundtrip(tmp_path, ball_batch):
-    res = jr.plan(BALL, jnp.zeros(5), jnp.array([0.5, 1.0, 2.0, -1.0, 0.3]), n_save=101)
+    res = jr.plan(BALL, jnp.zeros(5), jnp.array([0.5, 1.0, 2.0, -1.0, 0.3]))
     for name in ["plan.json", "plan.npz"]:
         path = tmp_path / name
         res.save(path)
@@ -190,30 +202,33 @@ def test_export_roundtrip(tmp_path, ball_batch):
 # ---------------------------------------------------------- other pairs (few)
 
 
+@pytest.mark.slow
 def test_ellipsoid_on_plane():
     pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
     p0 = jnp.array([0.1, 0.2, 0.3, 0.4, 0.5])
     pf = jnp.array([-0.5, 1.0, 1.0, -1.0, -2.0])
-    res = jr.plan(pair, p0, pf)
+    res = jr.plan(pair, p0, pf, n_save=3201)
     assert res.status == "converged", res.message
     assert float(res.error) <= 1e-8
     assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-7
     chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
-    assert float(chk.max_slip) < 1e-3 and float(chk.max_spin) < 1e-3
+    assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+@pytest.mark.slow
 def test_ball_on_ball():
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
     p0 = jnp.array([0.1, 0.2, 0.3, -0.2, 0.5])
     pf = jnp.array([-0.4, 0.6, 0.8, 0.5, -1.0])
-    res = jr.plan(pair, p0, pf)
+    res = jr.plan(pair, p0, pf, n_save=3201)
     assert res.status == "converged", res.message
     assert float(res.error) <= 1e-8
     assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-7
     chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
-    assert float(chk.max_slip) < 1e-3 and float(chk.max_spin) < 1e-3
+    assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+@pytest.mark.slow
 def test_design_loop_holonomy():
     d = jr.design_loop(BALL, jnp.zeros(5), holonomy=0.8, steps=40, restarts=4)
     assert d.result == jr.RESULTS.successful
@@ -236,10 +251,40 @@ def test_design_loop_holonomy():
 def test_50_random_pairs(pair):
     p0s, pfs = random_configs(5, 50, u2_scale=0.5), random_configs(6, 50, u2_scale=0.5)
     good = 0
-    for p0, pf in zip(p0s, pfs):
+    for p0, pf in zip(p0s, pfs, strict=True):
         res = jr.plan(pair, p0, pf)
         if res.status == "converged" and float(res.error) <= 1e-8:
             chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
-            assert float(chk.max_slip) < 5e-3 and float(chk.max_spin) < 5e-3
+            assert float(chk.max_slip) < 2e-3 and float(chk.max_spin) < 2e-3
             good += 1
     assert good >= 48, f"{good}/50 converged"
+
+
+EQUAL = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(1.0))
+
+
+def test_equal_balls_off_leaf_is_unreachable():
+    import time
+
+    p0 = jnp.array([0.1, 0.2, 0.3, -0.2, 0.5])
+    pf = jnp.array([0.1, 0.2, 0.3, -0.2, 1.5])  # same contact points, other angle
+    t = time.perf_counter()
+    res = jr.plan(EQUAL, p0, pf)
+    elapsed = time.perf_counter() - t
+    assert res.status == "unreachable"
+    assert "2-dimensional leaf" in res.message
+    assert float(res.error) > 0.5
+    print(f"unreachable verdict in {elapsed:.1f} s (compile included)")
+
+
+@pytest.mark.slow
+def test_equal_balls_on_leaf_is_reached():
+    p0 = jr.Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
+    curve = jr.curves.Polyline(jnp.array([[0.3, -0.2], [0.6, 0.1], [0.4, 0.5]]))
+    pf = LIFT(EQUAL, p0, curve, rtol=1e-12, atol=1e-12).final
+    res = jr.plan(EQUAL, p0, pf, n_save=3201)
+    assert res.status == "converged", res.message
+    assert float(res.error) <= 1e-8
+    assert np.abs(res.trajectory.poses[-1] - EQUAL.pose(pf)).max() < 1e-7
+    chk = jr.pose_check(EQUAL, res.trajectory, res.corner_ts)
+    assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
