@@ -34,6 +34,7 @@ from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
 from ._plan._export import load_plan as load_plan, save_plan as save_plan
 from ._plan._plan import plan as plan, plan_many as plan_many
 from ._plan._types import Plan as Plan, Segment as Segment, config_error as config_error
+from ._progress import Progress as Progress
 from ._results import RESULTS as RESULTS
 from ._surface import (
     AbstractSurface as AbstractSurface,
