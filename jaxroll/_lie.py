@@ -511,9 +511,16 @@ def _growth_chunk(pairs, coords, charts, depth: int, rtol: float):
     return eqx.filter_vmap(one)(pairs, coords, charts)
 
 
+def _strong(x):
+    # Weakly and strongly typed leaves would compile two programs.
+    return jax.lax.convert_element_type(x, jnp.result_type(x)) if eqx.is_array(x) else x
+
+
 def _broadcast_pair(pair, n: int):
     return jax.tree_util.tree_map(
-        lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)) if eqx.is_array(x) else x,
+        lambda x: (
+            _strong(jnp.broadcast_to(x, (n,) + jnp.shape(x))) if eqx.is_array(x) else x
+        ),
         pair,
     )
 
@@ -801,7 +808,8 @@ def rank_sweep(
         k = len(values)
         pairs = jax.vmap(family)(jnp.asarray(values, dtype))
         pairs = jax.tree_util.tree_map(
-            lambda x: jnp.repeat(x, n, axis=0) if eqx.is_array(x) else x, pairs
+            lambda x: _strong(jnp.repeat(x, n, axis=0)) if eqx.is_array(x) else x,
+            pairs,
         )
         coords = jnp.tile(cfg.coords, (k, 1))
         charts = jnp.tile(cfg.charts, (k, 1))
@@ -922,8 +930,7 @@ def reachability(
     depth: int = 3,
     rtol: float | None = None,
     tol: float = 1e-6,
-    ode_tol: float = 1e-10,
-    max_steps: int = 4096,
+    ode_steps: int = 128,
     throw: bool = False,
 ) -> Reachability:
     """Can `pf` be reached from `p0` by rolling? (Algorithm 3.1, outputs b and c;
@@ -935,10 +942,10 @@ def reachability(
     parametrised by exponential coordinates: `t -> Phi(t)`, the time-1 flow from
     `p0` of `sum_i t_i Y_i`, where `Y_1..Y_r` are r fields of the Hall frame that
     are independent at `p0` (for two equal balls, X1 and X2). The flow is
-    integrated with diffrax (Tsit5, relative/absolute tolerance `ode_tol`), and
-    `t` minimises the distance between the poses `pair.pose(Phi(t))` and
-    `pair.pose(pf)` (Levenberg-Marquardt, optimistix) from two starts (0 and the
-    linearised guess). `pf` is on the leaf when that distance (`residual`, a
+    integrated with diffrax (Tsit5, `ode_steps` equal steps: error ~ ode_steps^-5,
+    and cheap to differentiate in forward mode), and `t` minimises the distance
+    between the poses `pair.pose(Phi(t))` and `pair.pose(pf)` (Levenberg-Marquardt,
+    optimistix) from the linearised guess, then from 0 if that fails. `pf` is on the leaf when that distance (`residual`, a
     chart-independent Frobenius norm of the 4x4 pose difference) is at most `tol`.
     This is a local search: a target that no single such flow reaches may be
     reported off the leaf.
@@ -980,16 +987,22 @@ def reachability(
     delta[-1] = float(wrap_angle(delta[-1]))
     guess = np.linalg.lstsq(np.asarray(frame[0][:, idx]), delta, rcond=None)[0]
     view, charts0 = _static_pair(pair, cfg0.charts)
-    t_best, res_best, closest = _leaf_search(
-        view,
-        tuple(idx),
-        int(depth),
-        Config(cfg0.coords, charts0),
-        target,
-        jnp.stack([jnp.zeros(rank, dtype), jnp.asarray(guess, dtype)]),
-        ode_tol,
-        max_steps,
-    )
+    t_best, res_best, closest_best = None, math.inf, None
+    for start in (guess, np.zeros(rank)):
+        t, res, closest = _leaf_search(
+            view,
+            tuple(idx),
+            int(depth),
+            Config(cfg0.coords, charts0),
+            target,
+            jnp.asarray(start, dtype),
+            int(ode_steps),
+        )
+        if float(res) < float(res_best):
+            t_best, res_best, closest_best = t, res, closest
+        if float(res_best) <= tol:
+            break
+    closest = closest_best
     ok = res_best <= tol
     result = RESULTS.where(ok, RESULTS.successful, RESULTS.unreachable)
     if throw:
@@ -1007,7 +1020,7 @@ def reachability(
 
 
 @eqx.filter_jit
-def _leaf_search(pair, idx, depth, cfg0, target, starts, ode_tol, max_steps):
+def _leaf_search(pair, idx, depth, cfg0, target, t0, ode_steps):
     charts0 = cfg0.charts
     columns = jnp.asarray(idx)
     if max(idx) < 2:
@@ -1027,13 +1040,12 @@ def _leaf_search(pair, idx, depth, cfg0, target, starts, ode_tol, max_steps):
             dfx.Tsit5(),
             0.0,
             1.0,
-            None,
+            1.0 / ode_steps,
             cfg0.coords,
             args=t,
-            stepsize_controller=dfx.PIDController(rtol=ode_tol, atol=ode_tol),
-            max_steps=max_steps,
+            stepsize_controller=dfx.ConstantStepSize(),
+            max_steps=ode_steps,
             adjoint=dfx.ForwardMode(),
-            throw=False,
         )
         return sol.ys[-1]
 
@@ -1041,16 +1053,12 @@ def _leaf_search(pair, idx, depth, cfg0, target, starts, ode_tol, max_steps):
         g = pair.pose(Config(flow(t), charts0), check=False)
         return (g - target)[:3].reshape(-1)
 
-    def solve(t0):
-        sol = optx.least_squares(
-            residual,
-            optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
-            t0,
-            max_steps=64,
-            throw=False,
-        )
-        return sol.value, safe_norm(residual(sol.value, None))
-
-    ts, res = jax.vmap(solve)(starts)
-    best = jnp.argmin(res)
-    return ts[best], res[best], flow(ts[best])
+    sol = optx.least_squares(
+        residual,
+        optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
+        t0,
+        max_steps=64,
+        throw=False,
+    )
+    t = sol.value
+    return t, safe_norm(residual(t, None)), flow(t)
