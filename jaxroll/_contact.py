@@ -315,8 +315,8 @@ class ContactPair(eqx.Module):
         in which the bodies touch. Contact points are found by a grid start over each
         of obj1's charts and Levenberg-Marquardt (optimistix) on
         `g f1(q1) = f2(q2)`, `R12 n1 = -n2`; then each point is moved to its best chart
-        (or to `charts` (2,) if given; it may be traced). Raises if `g` is not a pose in contact (residual
-        above `tol`)."""
+        (or to `charts` (2,) if given; it may be traced). Raises if `g` is not a pose
+        in contact (residual above `tol`)."""
         g = as_float(g)
         if g.shape != (4, 4):
             raise ValueError(

@@ -92,40 +92,6 @@ def measured_motion(pair, p, dp):
     return B.T @ omega, B.T @ slip, W + W.T
 
 
-def integrate_and_measure(pair, p0s, omegas, slips, t1=1.0, nsave=6):
-    """For each initial configuration and each command: integrate Montana's equations
-    with diffrax, then measure the motion along the solution. Returns
-    (omega, v, skew, ys), each with leading axes (start, command, time).
-    Charts are traced, so one compilation serves every chart combination."""
-    ts = jnp.linspace(0.0, t1, nsave)
-
-    def one(p0, omega, v):
-        def rhs(t, y, args):
-            return pair.velocity(jr.Config(y, p0.charts), omega, v, check=False)
-
-        sol = dfx.diffeqsolve(
-            dfx.ODETerm(rhs),
-            dfx.Tsit5(),
-            0.0,
-            t1,
-            0.05,
-            p0.coords,
-            stepsize_controller=dfx.PIDController(rtol=ODE_TOL, atol=ODE_TOL),
-            saveat=dfx.SaveAt(ts=ts),
-            max_steps=4096,
-        )
-
-        def at(y):
-            p = jr.Config(y, p0.charts)
-            dp = pair.velocity(p, omega, v, check=False)
-            return measured_motion(pair, p, dp)
-
-        return (*jax.vmap(at)(sol.ys), sol.ys)
-
-    per_start = jax.vmap(one, in_axes=(None, 0, 0))
-    return jax.jit(jax.vmap(per_start, in_axes=(0, None, None)))(p0s, omegas, slips)
-
-
 def _world_command(pair, w_world, v_world):
     """Contact-frame components of an angular velocity and slip fixed in obj2's
     frame (obj1's contact frame in obj2's coordinates is R12 F1 = F2 Q(psi)^T)."""
@@ -162,7 +128,8 @@ def _reparam_start(A, B):
 def trajectories():
     """Every integration of this file in one diffrax solve (a dict of states, one
     compilation): Montana's equations for ball-plane and ball-ball2 (two chart
-    combinations x COMMANDS each) and the disk, with the motion measured from the
+    combinations x COMMANDS each), the ball in a non-orthogonal chart on the plane,
+    and the disk, with the motion measured from the
     pose along each solution; and the reparametrization pair A (ball, plane) / B
     (the same through (u, v) -> (u, v + 0.5u)) under a command fixed in space."""
     systems = {}
@@ -198,6 +165,14 @@ def trajectories():
         "ball-ball2",
         jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)),
         [(0, 0), (1, 1)],
+        OMEGAS,
+        SLIPS,
+        p0,
+    )
+    montana(
+        "nonorthogonal-plane",
+        jr.ContactPair(sheared_sphere(), jr.Plane()),
+        [(0, 0)],
         OMEGAS,
         SLIPS,
         p0,
@@ -283,7 +258,7 @@ MONTANA_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", ["ball-plane", "ball-ball2"])
+@pytest.mark.parametrize("case", ["ball-plane", "ball-ball2", "nonorthogonal-plane"])
 def test_montana_against_pose(case, trajectories):
     """Commanded (v, omega) = measured from d/dt pose, along diffrax solutions, for
     rolling, sliding-and-spinning, pure spin and pure slide, in two chart
@@ -301,19 +276,6 @@ def test_montana_against_pose(case, trajectories):
     tol = 1e-10 if FLOAT64 else 1e-4
     close(omega, np.broadcast_to(omegas[:, None], omega.shape), tol)
     close(v, np.broadcast_to(slips[:, None], v.shape), tol)
-
-
-@pytest.mark.slow
-def test_montana_against_pose_nonorthogonal():
-    pair = jr.ContactPair(sheared_sphere(), jr.Plane())
-    p0s = jr.Config(
-        jnp.array([[0.2, -0.3, 0.1, 0.4, 0.6]]), jnp.zeros((1, 2), jnp.int32)
-    )
-    omega, v, skew, ys = integrate_and_measure(pair, p0s, OMEGAS, SLIPS)
-    tol = 1e-10 if FLOAT64 else 1e-4
-    close(omega, np.broadcast_to(OMEGAS[None, :, None], omega.shape), tol)
-    close(v, np.broadcast_to(SLIPS[None, :, None], v.shape), tol)
-    close(skew, np.zeros_like(skew), 1e-12 if FLOAT64 else 1e-5)
 
 
 POINTWISE_PAIRS = {
@@ -531,6 +493,26 @@ def test_jit_vmap_matches_loop():
             ):
                 close(a[i], b)
     assert np.all(np.asarray(batched["status"]) == 0)
+
+    disk = jr.ContactPair(jr.Disk(1.5), jr.Plane())
+    w = jnp.array([0.0, -0.2, 0.5])
+
+    def disk_everything(c):
+        return (
+            disk.rolling_fields(c),
+            disk.velocity(c, w, v),
+            disk.pose(c),
+            disk.contact_frames(c),
+        )
+
+    dcoords = coords[:, :4]
+    batched = jax.jit(jax.vmap(disk_everything))(dcoords)
+    single = jax.jit(disk_everything)
+    for i in range(len(dcoords)):
+        for a, b in zip(
+            jax.tree.leaves(batched), jax.tree.leaves(single(dcoords[i])), strict=True
+        ):
+            close(a[i], b)
 
 
 def test_plain_array_means_charts_00():
