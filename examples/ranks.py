@@ -18,7 +18,6 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import jaxroll as jr  # noqa: E402
-from jaxroll._lie import controllability, rank_sweep  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -64,7 +63,7 @@ def main(argv=None) -> dict:
         cases = [cases[0], cases[2], cases[4]]
     print(f"{'example':8} {'pair':32} {'growth':>10} {'rank':>5} {'paper':>6}")
     for ex, name, pair, paper in cases:
-        report = controllability(pair, num_samples=samples)
+        report = jr.controllability(pair, num_samples=samples)
         rank = int(report.generic_rank)
         out[name] = {
             "rank": rank,
@@ -78,7 +77,7 @@ def main(argv=None) -> dict:
 
     # Example 3.2 over rho: where does the rank drop? (The paper: only at rho = 1.)
     grid = np.linspace(0.5, 2.0, 7 if args.small else 31)
-    sweep = rank_sweep(
+    sweep = jr.rank_sweep(
         lambda r: jr.ContactPair(jr.Sphere(1.0), jr.Sphere(r)),
         grid,
         num_samples=4 if args.small else 16,

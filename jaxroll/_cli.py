@@ -511,6 +511,10 @@ def _print_plan(pair, plan, elapsed: float, say) -> None:
     parts = ", ".join(f"{role} {ln:.3f}" for role, ln in used) or "none"
     final = plan.trajectory.final
     out = say
+    if s["status"] == "unreachable":
+        out(f"  status    unreachable ({s['message']})")
+        out(f"  time      {elapsed:.1f} s")
+        return
     out(
         f"  status    {s['status']}"
         + ("" if s["status"] == "converged" else f" ({s['message']})")
@@ -719,7 +723,7 @@ def cmd_plan(args) -> int:
 def cmd_rank(args) -> int:
     import numpy as np
 
-    from ._lie import controllability, growth_vector
+    import jaxroll as jr
 
     pair = make_pair(args.obj1, args.obj2)
     depth = 3 if args.depth is None else args.depth
@@ -738,7 +742,7 @@ def cmd_rank(args) -> int:
                 "--at: not a valid configuration (a singular chart, outside its chart "
                 "or singular relative curvature there)."
             )
-        gv = growth_vector(pair, p, depth, throw=False)
+        gv = jr.growth_vector(pair, p, depth, throw=False)
         growth = gv.growth
         sv = np.asarray(gv.singular_values[-1])
         record = {
@@ -754,7 +758,7 @@ def cmd_rank(args) -> int:
         controllable_here = growth[-1] == dim
     else:
         try:
-            report = controllability(
+            report = jr.controllability(
                 pair, depth=depth, num_samples=args.samples, seed=args.seed
             )
         except ValueError as e:
@@ -836,7 +840,6 @@ def _rank_sweep(args, pair, depth: int) -> int:
 
     import jaxroll as jr
 
-    from ._lie import rank_sweep
     from ._progress import Progress
 
     body, key, values = _parse_sweep(args.sweep, (args.obj1, args.obj2))
@@ -861,7 +864,7 @@ def _rank_sweep(args, pair, depth: int) -> int:
         for i in range(0, len(values), size):
             vs = values[i : i + size]
             pad = np.concatenate([vs, np.full(size - len(vs), vs[-1])])
-            rep = rank_sweep(family, pad, refine=False, **opts)
+            rep = jr.rank_sweep(family, pad, refine=False, **opts)
             ranks.append(np.asarray(rep.generic_ranks)[: len(vs)])
             measure.append(np.asarray(rep.measure)[: len(vs)])
             bar.update(len(vs))
@@ -871,7 +874,7 @@ def _rank_sweep(args, pair, depth: int) -> int:
     for i in range(1, len(values) - 1):
         m = measure
         if ranks[i] == top and m[i] <= m[i - 1] and m[i] <= m[i + 1]:
-            rep = rank_sweep(
+            rep = jr.rank_sweep(
                 family, np.linspace(values[i - 1], values[i + 1], 5), **opts
             )
             for p, r in zip(rep.drop_params, rep.drop_ranks, strict=True):
