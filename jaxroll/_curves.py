@@ -236,12 +236,19 @@ class FourierLoop(AbstractCurve):
 
     def __call__(self, t):
         t = _scalar_t(t)
-        k = jnp.arange(1, self.a.shape[0] + 1, dtype=t.dtype)
-        ang = 2 * jnp.pi * k * t
+        # cos(2 pi k t), sin(2 pi k t) by the angle-addition recurrence: two
+        # transcendental evaluations instead of 2K inside the solver's loop.
+        c1, s1 = jnp.cos(2 * jnp.pi * t), jnp.sin(2 * jnp.pi * t)
+        cs, ss = [c1], [s1]
+        for _ in range(1, self.a.shape[0]):
+            c, s = cs[-1], ss[-1]
+            cs.append(c * c1 - s * s1)
+            ss.append(s * c1 + c * s1)
+        cos, sin = jnp.stack(cs), jnp.stack(ss)
         return (
             self.start
-            + (jnp.cos(ang) - 1) @ self.a.astype(t.dtype)
-            + jnp.sin(ang) @ self.b.astype(t.dtype)
+            + (cos - 1) @ self.a.astype(t.dtype)
+            + sin @ self.b.astype(t.dtype)
         )
 
 

@@ -182,7 +182,7 @@ class _Problem(eqx.Module):
         return (self.pair.obj1, self.pair.obj2)[self.ob]
 
     def split(self, y):
-        z, cf = y
+        z, cf = y[:4], y[4:]
         d = jnp.round(cf).astype(jnp.int32)
         return z[:2], z[2], z[3], d[self.ob], d[self.cb]
 
@@ -218,8 +218,7 @@ class _Problem(eqx.Module):
 
     def vector_field(self, t, y, args):
         dq_o, dpsi, ds, _ = self.rates(t, y)
-        z, cf = y
-        return jnp.concatenate([dq_o, dpsi[None], ds[None]]), jnp.zeros_like(cf)
+        return jnp.concatenate([dq_o, dpsi[None], ds[None], jnp.zeros_like(y[4:])])
 
     @property
     def can_switch(self) -> bool:
@@ -240,7 +239,7 @@ class _Problem(eqx.Module):
     def switch(self, t, y, edges=None):
         """Move contact points near the edge of their chart to a better chart.
         Returns `(y, switched, outside)`."""
-        z, cf = y
+        z, cf = y[:4], y[4:]
         q_o, psi, s, d_o, d_c = self.split(y)
         e_o, e_c = self.edges(t, y) if edges is None else edges
         need_o = (e_o < self.margin) if self.surf_o.num_charts > 1 else False
@@ -287,7 +286,7 @@ class _Problem(eqx.Module):
         else:
             switched = jnp.zeros((), bool)
         outside = (e_o < 0) | (e_c < 0)
-        return (z, cf), switched, outside
+        return jnp.concatenate([z, cf]), switched, outside
 
     def state5(self, t, y):
         """`(u1, v1, u2, v2, psi)`, the chart indices (int32) and the rolled length."""
@@ -297,17 +296,17 @@ class _Problem(eqx.Module):
         q[self.ob], q[self.cb] = q_o, q_c
         return (
             jnp.concatenate([q[0], q[1], psi[None]]),
-            jnp.round(y[1]).astype(jnp.int32),
+            jnp.round(y[4:]).astype(jnp.int32),
             s,
         )
 
     def outputs(self, t, y):
         """One saved row: the state in charts away from their edges, the pose (as
         `pair.pose`) and the rolling inputs (MATH.md section 5)."""
-        finite = jnp.all(jnp.isfinite(y[0])) & jnp.all(jnp.isfinite(y[1]))
+        finite = jnp.all(jnp.isfinite(y))
         # Accepted steps end inside the domain of their chart (`_ChartSwitching`), so
         # a saved row interpolated within a step is in its chart's domain too.
-        y = jax.tree_util.tree_map(lambda x: jnp.where(finite, x, 0.0), y)
+        y = jnp.where(finite, y, 0.0)
         state, charts, s = self.state5(t, y)
         p = Config(state, charts)
         F1, c1, _ = frame_point(self.pair.obj1, p.u1, p.chart1)
@@ -383,7 +382,7 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
             unsafe = unsafe | ~(edges[0] >= 0)
         if problem.surf_c.num_charts > 1:
             unsafe = unsafe | ~(edges[1] >= 0)
-        y_error = (jnp.where(unsafe, jnp.inf, y_error[0]), y_error[1])
+        y_error = jnp.where(unsafe, jnp.inf, y_error)
         y1, switched, outside = problem.switch(t1, y1, edges)
         if problem.can_switch:
             fresh = self.solver.init(terms, t1, t1, y1, args)
@@ -396,7 +395,7 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
 
 def _state_norm(y) -> Array:
     # The chart indices carry no error; control the error of (u_o, psi, s) only.
-    return optx.rms_norm(y[0])
+    return optx.rms_norm(y[:4])
 
 
 # --------------------------------------------------------------------- results
@@ -544,17 +543,25 @@ def lift(
     if ts is None:
         if not (isinstance(n_save, (int, np.integer)) and n_save >= 1):
             raise ValueError(f"lift: `n_save` must be a positive int, got {n_save!r}.")
-        ts = jnp.linspace(0.0, 1.0, int(n_save), dtype=dtype)
+        ts = np.linspace(0.0, 1.0, int(n_save))
+    if isinstance(ts, jax.core.Tracer):
+        ts_concrete = None
+        ts = ts.astype(dtype)
     else:
-        ts = as_float(ts).astype(dtype)
-        if ts.ndim != 1 or ts.shape[0] < 1:
+        ts_concrete = np.asarray(ts, dtype=np.float64)
+        if ts_concrete.ndim != 1 or ts_concrete.shape[0] < 1:
             raise ValueError(
-                f"lift: `ts` must be a non-empty 1-d array, got {ts.shape}."
+                f"lift: `ts` must be a non-empty 1-d array, got {ts_concrete.shape}."
             )
-        if not isinstance(ts, jax.core.Tracer):
-            tsn = np.asarray(ts)
-            if np.any(tsn < 0) or np.any(tsn > 1) or np.any(np.diff(tsn) < 0):
-                raise ValueError("lift: `ts` must be increasing and lie in [0, 1].")
+        if (
+            np.any(ts_concrete < 0)
+            or np.any(ts_concrete > 1)
+            or np.any(np.diff(ts_concrete) < 0)
+        ):
+            raise ValueError("lift: `ts` must be increasing and lie in [0, 1].")
+        ts = jnp.asarray(ts_concrete, dtype)
+    if ts.ndim != 1:
+        raise ValueError(f"lift: `ts` must be a 1-d array, got shape {ts.shape}.")
     rtol_d, atol_d = _default_tols(dtype)
     rtol = rtol_d if rtol is None else rtol
     atol = atol_d if atol is None else atol
@@ -586,7 +593,7 @@ def lift(
     z0 = jnp.concatenate(
         [(p0.u1, p0.u2)[problem.ob], p0.psi[None], jnp.zeros((1,), dtype)]
     )
-    y0 = (z0, p0.charts.astype(dtype))
+    y0 = jnp.concatenate([z0, p0.charts.astype(dtype)])
     y0, _, outside0 = problem.switch(t0, y0)
     state0, charts0, _ = problem.state5(t0, y0)
     p_start = Config(state0, charts0)
@@ -609,7 +616,15 @@ def lift(
         controller = diffrax.ClipStepSizeController(
             controller, jump_ts=jnp.asarray(jump_ts, dtype)
         )
-    saveat = diffrax.SaveAt(ts=ts, t1=True)
+    # Save times at the ends only need no dense interpolation (much cheaper in a
+    # vmapped solve: the saving loop would run on most steps of the batch).
+    ends_only = ts_concrete is not None and bool(
+        np.all((ts_concrete == 0.0) | (ts_concrete == 1.0))
+    )
+    if ends_only:
+        saveat = diffrax.SaveAt(t0=True, t1=True)
+    else:
+        saveat = diffrax.SaveAt(ts=ts, t1=True)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(problem.vector_field),
         wrapped,
@@ -624,8 +639,12 @@ def lift(
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         throw=False,
     )
+    ys = sol.ys
+    if ends_only:
+        rows = np.concatenate([(ts_concrete == 1.0).astype(np.int64), [1]])
+        ys = jax.tree_util.tree_map(lambda x: x[rows], ys)
     ts_all = jnp.concatenate([ts, t1[None]])
-    states, charts, poses, omega, length = jax.vmap(problem.outputs)(ts_all, sol.ys)
+    states, charts, poses, omega, length = jax.vmap(problem.outputs)(ts_all, ys)
     fstate, fcharts, flength = states[-1], charts[-1], length[-1]
     states, charts, poses, omega, length = (
         x[:-1] for x in (states, charts, poses, omega, length)
@@ -708,7 +727,6 @@ def _stack(curves):
     )
 
 
-@eqx.filter_jit
 def _chart_lengths(curves):
     """Cheap work estimate per curve: length of a 33-point polygon through it."""
 
@@ -720,7 +738,6 @@ def _chart_lengths(curves):
     return eqx.filter_vmap(one)(curves)
 
 
-@eqx.filter_jit
 def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
     """`lax.map` over chunks of `vmap(lift)`, one independent loop per device."""
 
@@ -761,6 +778,39 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
     return eqx.combine(out, out_static)
 
 
+@eqx.filter_jit
+def _lift_many_jit(pair, p0s, curves, ts, on, options, mesh, n_dev, chunk, balance, B):
+    """Order by work estimate, pad, chunk, lift, restore the order: one program."""
+    if p0s.coords.ndim == 1:
+        p0s = Config(
+            jnp.broadcast_to(p0s.coords, (B, 5)), jnp.broadcast_to(p0s.charts, (B, 2))
+        )
+    per = n_dev * chunk
+    Bp = -(-B // per) * per
+    if balance:
+        order = jnp.argsort(jax.lax.stop_gradient(_chart_lengths(curves)), stable=True)
+    else:
+        order = jnp.arange(B)
+    order = jnp.concatenate([order, jnp.full((Bp - B,), order[0], order.dtype)])
+
+    def arrange(x):
+        if not eqx.is_array(x):
+            return x
+        x = jnp.take(x, order, axis=0)
+        return x.reshape((n_dev, Bp // per, chunk) + x.shape[1:])
+
+    p0s, curves = jax.tree_util.tree_map(arrange, (p0s, curves))
+    out = _lift_chunked(pair, p0s, curves, ts, on, options, mesh)
+    inverse = jnp.argsort(order[:B])
+
+    def restore(x):
+        if not eqx.is_array(x):
+            return x
+        return jnp.take(x.reshape((Bp,) + x.shape[3:]), inverse, axis=0)
+
+    return jax.tree_util.tree_map(restore, out)
+
+
 def lift_many(
     pair: ContactPair,
     p0: Any,
@@ -793,11 +843,14 @@ def lift_many(
       element is done); results are returned in the input order.
     - `ts`, `n_save`: save times, as in `lift` (default: only `t = 0` and `t = 1`).
     - `throw`: raise after the whole batch has run if any lift failed, naming how
-      many and the first index; with `throw=False` read `result` per element.
+      many and the first index; with `throw=False` read `result` per element. (Under
+      `jax.jit` nothing is raised: read `result`.)
     - `**options`: any other keyword argument of `jr.lift` (solver, tolerances, ...).
 
     **Returns:** a `jr.Trajectory` whose fields have a leading batch axis B. The
     results do not depend on the number of devices (the chunks are the same).
+    `lift_many` can itself be traced: `jax.grad` of a loss of the end states with
+    respect to the curves' parameters goes through diffrax's adjoint.
     """
     if not isinstance(pair, ContactPair):
         raise TypeError(
@@ -812,58 +865,36 @@ def lift_many(
     else:
         coords = as_float(p0)
         charts = jnp.zeros(coords.shape[:-1] + (2,), jnp.int32)
-    if coords.ndim == 1:
-        coords = jnp.broadcast_to(coords, (B,) + coords.shape)
-        charts = jnp.broadcast_to(charts, (B, 2))
-    if coords.shape != (B, 5) or charts.shape != (B, 2):
+    if coords.ndim == 1 and coords.shape == (5,) and charts.shape == (2,):
+        pass  # broadcast inside the jitted program
+    elif coords.shape != (B, 5) or charts.shape != (B, 2):
         raise ValueError(
             f"lift_many: p0 must be one configuration or a batch of {B}, got coords "
             f"{coords.shape} and charts {charts.shape}."
         )
-    dtype = coords.dtype
     if ts is None:
-        ts = jnp.linspace(0.0, 1.0, int(n_save), dtype=dtype)
-    ts = as_float(ts).astype(dtype)
+        ts = np.linspace(0.0, 1.0, int(n_save))
+    if not isinstance(ts, jax.core.Tracer):
+        ts = tuple(float(x) for x in np.asarray(ts, dtype=np.float64).reshape(-1))
 
-    devices = jax.devices() if devices is None else list(devices)
+    devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)
     chunk_size = int(max(1, min(chunk_size, -(-B // n_dev))))
-    per = n_dev * chunk_size
-    Bp = -(-B // per) * per
-    if balance and B > chunk_size:
-        order = np.argsort(np.asarray(_chart_lengths(curves)), kind="stable")
-    else:
-        order = np.arange(B)
-    order = np.concatenate([order, np.full(Bp - B, order[0])])
-
-    def arrange(x):
-        x = jnp.asarray(x)[order]
-        return x.reshape((n_dev, Bp // per, chunk_size) + x.shape[1:])
-
-    p0s = Config(arrange(coords), arrange(charts))
-    cs = jax.tree_util.tree_map(lambda x: arrange(x) if eqx.is_array(x) else x, curves)
-    if n_dev > 1:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("devices",))
-        sharding = jax.sharding.NamedSharding(
-            mesh, jax.sharding.PartitionSpec("devices")
-        )
-        p0s, cs = jax.tree_util.tree_map(
-            lambda x: jax.device_put(x, sharding) if eqx.is_array(x) else x, (p0s, cs)
-        )
-    else:
-        mesh = None
-    out = _lift_chunked(pair, p0s, cs, ts, on, options, mesh)
-    inverse = np.empty(B, np.int64)
-    inverse[order[:B]] = np.arange(B)
-
-    def restore(x):
-        if not eqx.is_array(x):
-            return x
-        x = x.reshape((Bp,) + x.shape[3:])
-        return jnp.take(x, jnp.asarray(inverse), axis=0)
-
-    traj = jax.tree_util.tree_map(restore, out)
-    if throw:
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("devices",)) if n_dev > 1 else None
+    traj = _lift_many_jit(
+        pair,
+        Config(coords, charts),
+        curves,
+        ts,
+        on,
+        options,
+        mesh,
+        n_dev,
+        chunk_size,
+        bool(balance and B > chunk_size),
+        B,
+    )
+    if throw and not isinstance(traj.result._value, jax.core.Tracer):
         codes = np.asarray(traj.result._value)
         bad = np.nonzero(codes != RESULTS.successful._value)[0]
         if bad.size:
