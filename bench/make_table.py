@@ -25,16 +25,48 @@ START = "<!-- bench-table:start -->"
 END = "<!-- bench-table:end -->"
 
 
-def _rows(data) -> list[dict]:
+_SKIP = ("machine", "git", "date", "title", "float")
+
+
+def _scalar(v) -> bool:
+    return v is None or isinstance(v, (int, float, str, bool))
+
+
+def _clean(row: dict) -> dict:
+    """A row's printable cells: scalars, and short lists of scalars."""
+    return {
+        k: v
+        for k, v in row.items()
+        if _scalar(v) or (isinstance(v, list) and len(v) <= 3 and all(map(_scalar, v)))
+    }
+
+
+def _groups(data) -> list[tuple[str, list[dict]]]:
+    """`(caption, rows)` tables of one results file: a list of rows (`results`,
+    `rows`, or the file itself), else one table per entry whose value maps names to
+    objects of numbers (rows named by that entry), else the flat numbers as one row."""
     if isinstance(data, list):
-        return [r for r in data if isinstance(r, dict)]
-    if isinstance(data, dict):
-        for key in ("results", "rows"):
-            if isinstance(data.get(key), list):
-                return [r for r in data[key] if isinstance(r, dict)]
-        flat = {k: v for k, v in data.items() if isinstance(v, (int, float, str, bool))}
-        return [flat] if flat else []
-    return []
+        return [("", [_clean(r) for r in data if isinstance(r, dict)])]
+    if not isinstance(data, dict):
+        return []
+    for key in ("results", "rows"):
+        if isinstance(data.get(key), list):
+            return [("", [_clean(r) for r in data[key] if isinstance(r, dict)])]
+    groups = []
+    for key, value in data.items():
+        if key in _SKIP or not isinstance(value, dict) or not value:
+            continue
+        if all(isinstance(v, dict) for v in value.values()):
+            name = key[:-1] if key.endswith("s") and len(key) > 3 else key
+            rows = [{name: k, **_clean(v)} for k, v in value.items()]
+            groups.append((key, rows))
+    flat = _clean({k: v for k, v in data.items() if k not in _SKIP})
+    if groups:
+        if flat:
+            caption = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in flat.items())
+            groups = [(f"{g} ({caption})" if g else caption, r) for g, r in groups]
+        return groups
+    return [("", [flat])] if flat else []
 
 
 def _fmt(key: str, value) -> str:
@@ -69,8 +101,9 @@ def _machine_line(data) -> str:
     parts = []
     m = data.get("machine")
     if isinstance(m, dict):
-        if m.get("cpu"):
-            parts.append(str(m["cpu"]))
+        cpu = m.get("cpu") or m.get("cpu_model")
+        if cpu:
+            parts.append(str(cpu))
         if m.get("nproc"):
             parts.append(f"{m['nproc']} cores")
         if m.get("device"):
@@ -79,12 +112,15 @@ def _machine_line(data) -> str:
             parts.append(f"JAX backend {m['backend']}")
         if m.get("jax"):
             parts.append(f"jax {m['jax']}")
-        if "load_average_at_start" in m:
-            parts.append(f"load average {_fmt('', m['load_average_at_start'])}")
+        load = m.get("load_average_at_start", m.get("loadavg_start"))
+        if isinstance(load, list) and load:
+            load = load[0]
+        if isinstance(load, (int, float)):
+            parts.append(f"load average {load:.1f}")
     elif isinstance(m, str):
         parts.append(m)
-    if data.get("float"):
-        parts.append(str(data["float"]))
+    if isinstance(data.get("float"), str):
+        parts.append(data["float"])
     if data.get("git"):
         parts.append(f"commit {data['git']}")
     if data.get("date"):
@@ -92,26 +128,36 @@ def _machine_line(data) -> str:
     return "; ".join(parts)
 
 
-def table_for(name: str, data) -> str:
-    """One Markdown table (with a heading line) for one results file."""
-    rows = _rows(data)
-    title = data.get("title") if isinstance(data, dict) else None
-    head = f"**{title or name}**"
-    if not rows:
-        return f"{head}: no rows."
+def _markdown(rows: list[dict]) -> list[str]:
     columns: list[str] = []
     for r in rows:
         for k in r:
             if k not in columns:
                 columns.append(k)
+    lines = ["| " + " | ".join(columns) + " |"]
+    lines.append("|" + "|".join("---" for _ in columns) + "|")
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(c, r.get(c)) for c in columns) + " |")
+    return lines
+
+
+def table_for(name: str, data) -> str:
+    """The Markdown tables (under one heading) of one results file."""
+    title = data.get("title") if isinstance(data, dict) else None
+    head = f"**{title or name}**"
+    groups = [(c, r) for c, r in _groups(data) if r]
+    if not groups:
+        return f"{head}: no rows."
     lines = [head, ""]
     machine = _machine_line(data)
     if machine:
         lines += [f"_{machine}_", ""]
-    lines.append("| " + " | ".join(columns) + " |")
-    lines.append("|" + "|".join("---" for _ in columns) + "|")
-    for r in rows:
-        lines.append("| " + " | ".join(_fmt(c, r.get(c)) for c in columns) + " |")
+    for i, (caption, rows) in enumerate(groups):
+        if i:
+            lines.append("")
+        if caption:
+            lines += [caption, ""]
+        lines += _markdown(rows)
     return "\n".join(lines)
 
 
@@ -136,15 +182,40 @@ def make_table(results_dir=HERE / "results") -> str:
     return "\n\n".join(parts)
 
 
-def update_readme(readme, table: str) -> bool:
-    """Replace the text between the README's markers by `table`. Returns False when
-    the markers are missing (the README is left alone)."""
+def startup_table(results_dir=HERE / "results") -> str:
+    """The cold and warm wall times of `jaxroll demo` (bench/startup.py's file)."""
+    path = Path(results_dir) / "startup.json"
+    try:
+        data = json.loads(path.read_text())
+        rows = [r for r in data["results"] if r.get("command") == "jaxroll demo"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "_Not measured yet: run `python bench/startup.py`._"
+    lines = ["| jaxroll demo | wall time |", "|---|---|"]
+    lines += [f"| {r.get('cache', '')} | {_fmt('', r.get('wall_s'))} s |" for r in rows]
+    machine = _machine_line(data)
+    if machine:
+        lines += ["", f"_{machine}_"]
+    return "\n".join(lines)
+
+
+def _replace_block(text: str, name: str, content: str) -> str | None:
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    i, j = text.find(start), text.find(end)
+    if i < 0 or j < i:
+        return None
+    return text[: i + len(start)] + "\n" + content + "\n" + text[j:]
+
+
+def update_readme(readme, table: str, results_dir=HERE / "results") -> bool:
+    """Replace the README's `bench-table` block by `table` (and its `startup` block,
+    if any, by the start-up times). Returns False when the `bench-table` markers
+    are missing (the README is left alone)."""
     path = Path(readme)
     text = path.read_text()
-    i, j = text.find(START), text.find(END)
-    if i < 0 or j < i:
+    new = _replace_block(text, "bench-table", table)
+    if new is None:
         return False
-    new = text[: i + len(START)] + "\n" + table + "\n" + text[j:]
+    new = _replace_block(new, "startup", startup_table(results_dir)) or new
     if new != text:
         path.write_text(new)
     return True
@@ -157,7 +228,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     table = make_table(args.results)
     if args.readme:
-        if not update_readme(args.readme, table):
+        if not update_readme(args.readme, table, args.results):
             print(
                 f"make_table: {args.readme} has no {START} ... {END} markers",
                 file=sys.stderr,
