@@ -14,9 +14,9 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Int
 
 from ._custom_types import Pose, State
-from ._geometry import Geometry, geometry_status, local_geometry
+from ._geometry import Geometry, geometry_status, local_geometry, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, q_psi, rot_psi, safe_norm
-from ._surface import AbstractSurface, Plane, _check_positive, _param
+from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
 
 
 class Config(eqx.Module):
@@ -31,7 +31,13 @@ class Config(eqx.Module):
 
     def __init__(self, coords: ArrayLike, charts: ArrayLike = (0, 0)):
         self.coords = as_float(coords)
-        self.charts = jnp.asarray(charts, dtype=jnp.int32)
+        charts = jnp.asarray(charts)
+        if not jnp.issubdtype(charts.dtype, jnp.integer):
+            raise TypeError(
+                f"Config: `charts` must be integer chart indices, got dtype "
+                f"{charts.dtype}."
+            )
+        self.charts = charts.astype(jnp.int32)
 
     @classmethod
     def make(cls, u1, u2, psi, charts=(0, 0)) -> "Config":
@@ -93,8 +99,7 @@ class Disk(eqx.Module):
     radius: Array
 
     def __init__(self, radius: ArrayLike = 1.0):
-        _check_positive("radius", radius, "Disk")
-        self.radius = _param(radius)
+        self.radius = _positive_param("radius", radius, "Disk")
 
     def rim(self, u: Array) -> tuple[Array, Array, Array]:
         """Point, unit tangent and outward unit normal of the rim at angle `u`."""
@@ -113,11 +118,13 @@ def relative_curvature_tolerance(dtype) -> float:
 
 _PAIR_MESSAGES = (
     "",
-    "ContactPair: the configuration contains NaN or inf.",
-    "ContactPair: a contact point is outside the domain of its chart; move it to "
-    "another chart (surface.best_chart) or check the configuration.",
+    "ContactPair: the configuration (or a surface parameter) contains NaN or inf.",
+    "ContactPair: a contact point is outside the domain of its chart (or a chart "
+    "index is out of range); move it to another chart (surface.best_chart) or check "
+    "the configuration.",
     "ContactPair: a chart is singular at the contact point (f_u x f_v = 0, e.g. a "
-    "pole of the sphere's chart 0); express the point in another chart.",
+    "pole of the sphere's chart 0, or the chart function is NaN/inf there); express "
+    "the point in another chart.",
     "ContactPair: the relative curvature K1 + K2~ is singular (conforming contact, "
     "e.g. a ball in a spherical cup of the same radius, or two planes): the rolling "
     "equations are undefined. Use surfaces whose relative curvature is invertible.",
@@ -161,7 +168,16 @@ class ContactPair(eqx.Module):
         return 4 if self.is_disk else 5
 
     def config(self, p) -> Config:
-        return as_config(p, self.dim)
+        p = as_config(p, self.dim)
+        if _is_concrete(p.charts) and not self.is_disk:
+            for i, obj in enumerate((self.obj1, self.obj2)):
+                c = int(p.charts[i])
+                if not 0 <= c < obj.num_charts:
+                    raise ValueError(
+                        f"Config: chart{i + 1} = {c}, but obj{i + 1} "
+                        f"({type(obj).__name__}) has charts 0..{obj.num_charts - 1}."
+                    )
+        return p
 
     # ------------------------------------------------------------------ geometry
 
@@ -179,11 +195,12 @@ class ContactPair(eqx.Module):
         3 singular chart, 4 singular relative curvature (see `jr.RESULTS`)."""
         p = self.config(p)
         if self.is_disk:
-            return jnp.where(jnp.all(jnp.isfinite(p.coords)), 0, 1).astype(jnp.int32)
+            fin = jnp.all(jnp.isfinite(p.coords)) & parameters_finite(self)
+            return jnp.where(fin, 0, 1).astype(jnp.int32)
         g1, g2 = self.geometries(p)
         s1 = geometry_status(self.obj1, p.u1, p.chart1, g1)
         s2 = geometry_status(self.obj2, p.u2, p.chart2, g2)
-        fin = jnp.isfinite(p.psi)
+        fin = jnp.isfinite(p.psi) & parameters_finite(self)
         s = jnp.where(s1 != 0, s1, s2)
         s = jnp.where(fin, s, 1)
         k2t = _tilde(g2.curvature, p.psi)
@@ -194,11 +211,18 @@ class ContactPair(eqx.Module):
         status = self.status(p)
         return eqx.branched_error_if(x, status != 0, status, _PAIR_MESSAGES)
 
-    def relative_curvature(self, p) -> Array:
-        """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (MATH.md section 2). Shape (2, 2)."""
+    def relative_curvature(self, p, *, check: bool = True) -> Array:
+        """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (MATH.md section 2). Shape (2, 2).
+        `check`: raise for an invalid configuration (as `rolling_fields`; a singular
+        relative curvature is returned, not raised)."""
         p = self.config(p)
         g1, g2 = self.geometries(p)
-        return g1.curvature + _tilde(g2.curvature, p.psi)
+        out = g1.curvature + _tilde(g2.curvature, p.psi)
+        if check:
+            status = self.status(p)
+            bad = (status != 0) & (status != 4)
+            out = eqx.branched_error_if(out, bad, status, _PAIR_MESSAGES)
+        return out
 
     # ------------------------------------------------------------ rolling fields
 
@@ -246,6 +270,11 @@ class ContactPair(eqx.Module):
         dtype = jnp.result_type(p.coords, omega, v)
         omega, v = omega.astype(dtype), v.astype(dtype)
         if check:
+            v = eqx.error_if(
+                v,
+                ~(jnp.all(jnp.isfinite(omega)) & jnp.all(jnp.isfinite(v))),
+                "velocity: `omega` and `v` must be finite, got NaN or inf.",
+            )
             v = eqx.error_if(
                 v,
                 jnp.abs(v[2]) > 0,
@@ -322,6 +351,8 @@ class ContactPair(eqx.Module):
             raise ValueError(
                 f"config_from_pose: `g` must have shape (4, 4), got {g.shape}."
             )
+        if _is_concrete(g) and not bool(jnp.all(jnp.isfinite(g))):
+            raise ValueError("config_from_pose: the pose `g` contains NaN or inf.")
         if self.is_disk:
             return _disk_config_from_pose(self, g, charts)
         dtype = g.dtype

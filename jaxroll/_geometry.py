@@ -135,9 +135,18 @@ def singular_tolerance(dtype) -> float:
     return 1e3 * eps(dtype)
 
 
+def parameters_finite(tree) -> Array:
+    """Whether every floating array in `tree` (a surface or pair) is finite."""
+    leaves = [x for x in jax.tree_util.tree_leaves(tree) if eqx.is_inexact_array(x)]
+    ok = jnp.asarray(True)
+    for x in leaves:
+        ok = ok & jnp.all(jnp.isfinite(x))
+    return ok
+
+
 def geometry_status(surface, q, chart, geom: Geometry) -> Array:
     """0 ok, 1 non-finite input, 2 outside the chart's domain, 3 singular chart."""
-    finite = jnp.all(jnp.isfinite(q))
+    finite = jnp.all(jnp.isfinite(q)) & parameters_finite(surface)
     inside = surface.in_domain(q, chart)
     # A degenerate f_u x f_v is reported before the domain test: a sphere's pole lies
     # on the edge of chart 0, and "singular" is the more useful cause there.
@@ -152,11 +161,14 @@ def geometry_status(surface, q, chart, geom: Geometry) -> Array:
 
 _GEOMETRY_MESSAGES = (
     "",
-    "geometry: the chart coordinates q contain NaN or inf.",
-    "geometry: q is outside the domain of its chart (see surface.domain(chart)); "
-    "use surface.best_chart(q, chart) or another chart of the atlas.",
+    "geometry: the chart coordinates q (or the surface's parameters) contain NaN or "
+    "inf.",
+    "geometry: q is outside the domain of its chart (see surface.domain(chart)), "
+    "or the chart index is out of range; use surface.best_chart(q, chart) or "
+    "another chart of the atlas.",
     "geometry: the chart is singular at q (f_u x f_v = 0, e.g. a pole of the "
-    "sphere's chart 0); use another chart of the atlas (surface.best_chart).",
+    "sphere's chart 0, or the chart function is NaN/inf there); use another chart "
+    "of the atlas (surface.best_chart).",
 )
 
 

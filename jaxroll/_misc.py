@@ -10,8 +10,14 @@ def default_float():
 
 
 def as_float(x) -> Array:
-    """`x` as a floating array in the current default precision (keeps float dtypes)."""
+    """`x` as a floating array in the current default precision (keeps float dtypes).
+    Complex input is a `TypeError`: casting would silently drop the imaginary part."""
     x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.complexfloating):
+        raise TypeError(
+            f"Expected real numbers, got an array of dtype {x.dtype} (shape "
+            f"{x.shape}). jaxroll works with real coordinates and parameters."
+        )
     if not jnp.issubdtype(x.dtype, jnp.floating):
         x = x.astype(default_float())
     return x
@@ -33,9 +39,7 @@ def safe_divide(num: Array, den: Array) -> Array:
 def inv2(a: Array) -> Array:
     """Inverse of a 2x2 matrix in closed form (faster than LU under nested autodiff)."""
     det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-    adj = jnp.stack(
-        [jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])]
-    )
+    adj = jnp.stack([jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])])
     return adj / jnp.where(det == 0, 1.0, det)
 
 

@@ -36,8 +36,13 @@ def _check_positive(name: str, value: Any, cls: str) -> None:
     if not _is_concrete(value):
         return
     arr = np.asarray(value)
-    if not np.issubdtype(arr.dtype, np.number):
-        raise TypeError(f"{cls}: `{name}` must be a number, got {value!r}.")
+    if not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise TypeError(
+            f"{cls}: `{name}` must be a number (real, not bool or complex), got "
+            f"{value!r}."
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{cls}: `{name}` must be finite, got {value!r}.")
     if not np.all(arr > 0):
@@ -49,6 +54,22 @@ def _check_positive(name: str, value: Any, cls: str) -> None:
 
 def _param(x) -> Array:
     return as_float(x)
+
+
+def _positive_param(name: str, value: Any, cls: str) -> Array:
+    """A shape parameter as a float array, checked to be positive: at trace time when
+    concrete, with `eqx.error_if` when traced (NaN passes, so that lifts report it as
+    `RESULTS.nonfinite_input` per batch element)."""
+    _check_positive(name, value, cls)
+    x = _param(value)
+    if _is_concrete(value):
+        return x
+    return eqx.error_if(
+        x,
+        jnp.isfinite(x) & ~(x > 0),
+        f"{cls}: `{name}` must be positive, got a value <= 0. Radii and semi-axes "
+        "are lengths > 0.",
+    )
 
 
 def _check_chart(surface: "AbstractSurface", chart: ChartIndex) -> None:
@@ -65,6 +86,12 @@ def _check_chart(surface: "AbstractSurface", chart: ChartIndex) -> None:
                 "`chart` must be a Python int or a scalar integer array, got "
                 f"shape {chart.shape} and dtype {chart.dtype}."
             )
+        # A traced index out of range has an empty domain (see `_domain_arrays`).
+        if _is_concrete(chart) and not 0 <= int(chart) < surface.num_charts:
+            raise ValueError(
+                f"{type(surface).__name__} has charts 0..{surface.num_charts - 1}, "
+                f"got chart={int(chart)}."
+            )
 
 
 def _check_q(q) -> Array:
@@ -75,6 +102,16 @@ def _check_q(q) -> Array:
             "Use jax.vmap for batches."
         )
     return q
+
+
+def _check_point(point) -> Array:
+    point = as_float(point)
+    if point.shape != (3,):
+        raise ValueError(
+            f"A point in R^3 must have shape (3,), got shape {point.shape}. "
+            "Use jax.vmap for batches."
+        )
+    return point
 
 
 class AbstractSurface(eqx.Module):
@@ -107,6 +144,7 @@ class AbstractSurface(eqx.Module):
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
         """The point `f_chart(q)` in R^3, in the body's own frame. Shape (3,)."""
         _check_chart(self, chart)
+        q = _check_q(q)
         if isinstance(chart, (int, np.integer)):
             return self._embed(q, int(chart))
         if self.num_charts == 1:
@@ -126,13 +164,20 @@ class AbstractSurface(eqx.Module):
             return jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
         los = jnp.asarray([self.domain(i)[0] for i in range(self.num_charts)], dtype)
         his = jnp.asarray([self.domain(i)[1] for i in range(self.num_charts)], dtype)
-        return los[chart], his[chart]
+        # An index out of range has an empty domain, so points "in" it are outside
+        # (status 2) instead of silently read in a clamped chart.
+        valid = (chart >= 0) & (chart < self.num_charts)
+        inf = jnp.full((2,), jnp.inf, dtype)
+        return (
+            jnp.where(valid, los[chart], inf),
+            jnp.where(valid, his[chart], -inf),
+        )
 
     def edge_distance(self, q: Coords, chart: ChartIndex = 0) -> Array:
         """Signed distance (in chart coordinates) from `q` to the edge of the chart's
         domain: positive inside, negative outside, `inf` for an unbounded chart."""
         _check_chart(self, chart)
-        q = as_float(q)
+        q = _check_q(q)
         lo, hi = self._domain_arrays(chart, q.dtype)
         return jnp.min(jnp.minimum(q - lo, hi - q))
 
@@ -144,6 +189,7 @@ class AbstractSurface(eqx.Module):
         on the surface inside the chart). Default: grid start + Gauss-Newton
         (optimistix), for user atlases without a closed-form inverse."""
         _check_chart(self, chart)
+        point = _check_point(point)
         if isinstance(chart, (int, np.integer)):
             return _project_to_chart(self, point, int(chart))
         branches = [
@@ -161,7 +207,7 @@ class AbstractSurface(eqx.Module):
         """The chart of the atlas in which the point `f_chart(q)` is farthest from the
         edge, and its coordinates there. Returns `(chart, q)` (int32 scalar, (2,))."""
         _check_chart(self, chart)
-        q = as_float(q)
+        q = _check_q(q)
         if self.num_charts == 1:
             return jnp.asarray(0, jnp.int32), q
         point = self.embed(q, chart)
@@ -244,8 +290,7 @@ class Sphere(AbstractSurface):
     radius: Array
 
     def __init__(self, radius: ArrayLike = 1.0):
-        _check_positive("radius", radius, "Sphere")
-        self.radius = _param(radius)
+        self.radius = _positive_param("radius", radius, "Sphere")
 
     @property
     def num_charts(self) -> int:
@@ -262,7 +307,8 @@ class Sphere(AbstractSurface):
         return _sphere_chart(q, i, r, r, r)
 
     def inverse(self, point, chart=0):
-        r = self.radius.astype(as_float(point).dtype)
+        point = _check_point(point)
+        r = self.radius.astype(point.dtype)
         return _chart_switch(
             self, chart, lambda i, x: _sphere_inverse(x, i, r, r, r), point
         )
@@ -279,9 +325,10 @@ class Ellipsoid(AbstractSurface):
     c: Array
 
     def __init__(self, a: ArrayLike = 1.0, b: ArrayLike = 1.0, c: ArrayLike = 1.0):
-        for name, val in (("a", a), ("b", b), ("c", c)):
-            _check_positive(name, val, "Ellipsoid")
-        self.a, self.b, self.c = _param(a), _param(b), _param(c)
+        self.a, self.b, self.c = (
+            _positive_param(name, val, "Ellipsoid")
+            for name, val in (("a", a), ("b", b), ("c", c))
+        )
 
     @property
     def num_charts(self) -> int:
@@ -300,7 +347,8 @@ class Ellipsoid(AbstractSurface):
         return _sphere_chart(q, i, *self._axes(q.dtype))
 
     def inverse(self, point, chart=0):
-        axes = self._axes(as_float(point).dtype)
+        point = _check_point(point)
+        axes = self._axes(point.dtype)
         return _chart_switch(
             self, chart, lambda i, x: _sphere_inverse(x, i, *axes), point
         )
@@ -320,7 +368,7 @@ class Plane(AbstractSurface):
         return jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
 
     def inverse(self, point, chart=0):
-        return as_float(point)[:2]
+        return _check_point(point)[:2]
 
 
 def _wrap(a):
@@ -344,13 +392,19 @@ class Torus(AbstractSurface):
     r: Array
 
     def __init__(self, R: ArrayLike = 2.0, r: ArrayLike = 1.0):
-        _check_positive("R", R, "Torus")
-        _check_positive("r", r, "Torus")
-        if _is_concrete(R) and _is_concrete(r) and not np.all(np.asarray(R) > r):
-            raise ValueError(
-                f"Torus: need R > r for a smooth torus, got R={R!r}, r={r!r}."
+        R_, r_ = _positive_param("R", R, "Torus"), _positive_param("r", r, "Torus")
+        if _is_concrete(R) and _is_concrete(r):
+            if not np.all(np.asarray(R) > np.asarray(r)):
+                raise ValueError(
+                    f"Torus: need R > r for a smooth torus, got R={R!r}, r={r!r}."
+                )
+        else:
+            R_ = eqx.error_if(
+                R_,
+                jnp.isfinite(R_) & jnp.isfinite(r_) & ~(R_ > r_),
+                "Torus: need R > r for a smooth torus, got R <= r.",
             )
-        self.R, self.r = _param(R), _param(r)
+        self.R, self.r = R_, r_
 
     @property
     def num_charts(self) -> int:
@@ -367,7 +421,7 @@ class Torus(AbstractSurface):
         return jnp.stack([w * jnp.cos(u), w * jnp.sin(u), r * jnp.sin(v)])
 
     def inverse(self, point, chart=0):
-        point = as_float(point)
+        point = _check_point(point)
         R = self.R.astype(point.dtype)
 
         def inv(i, x):
@@ -387,8 +441,7 @@ class Cylinder(AbstractSurface):
     radius: Array
 
     def __init__(self, radius: ArrayLike = 1.0):
-        _check_positive("radius", radius, "Cylinder")
-        self.radius = _param(radius)
+        self.radius = _positive_param("radius", radius, "Cylinder")
 
     @property
     def num_charts(self) -> int:
@@ -406,7 +459,7 @@ class Cylinder(AbstractSurface):
         def inv(i, x):
             return jnp.stack([_wrap(jnp.arctan2(x[1], x[0]) - i * jnp.pi), x[2]])
 
-        return _chart_switch(self, chart, inv, as_float(point))
+        return _chart_switch(self, chart, inv, _check_point(point))
 
 
 def _chart_switch(surface, chart, fn: Callable, x):
@@ -491,7 +544,7 @@ class ParametricSurface(AbstractSurface):
 
     def inverse(self, point, chart=0):
         if self.inverse_fn is not None:
-            return as_float(self.inverse_fn(point))
+            return as_float(self.inverse_fn(_check_point(point)))
         return super().inverse(point, chart)
 
 
@@ -510,6 +563,11 @@ def _check_user_fn(surf: ParametricSurface) -> None:
         raise ValueError(
             "ParametricSurface: the surface function must return a point of shape "
             f"(3,), got {shape}. Return jnp.stack([x, y, z])."
+        )
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise TypeError(
+            "ParametricSurface: the surface function must return real floating-point "
+            f"coordinates, got dtype {out.dtype}. Compute them from q with jax.numpy."
         )
 
 
@@ -549,4 +607,6 @@ class Atlas(AbstractSurface):
         return self.charts[i]._embed(q, 0)
 
     def inverse(self, point, chart=0):
-        return _chart_switch(self, chart, lambda i, x: self.charts[i].inverse(x), point)
+        return _chart_switch(
+            self, chart, lambda i, x: self.charts[i].inverse(x), _check_point(point)
+        )
