@@ -8,6 +8,9 @@ Routes, all measured in one run on the same configurations:
   (`eqx.error_if` inside the nested jvps); `--no-checked` skips it (slow compile).
 - `lie_frame`: `jr.lie_frame(pair.rolling_fields)` (one vmapped jvp per degree),
   then `jnp.linalg.svd`; jit + vmap.
+- `growth_vector`: `jr.growth_vector` (the frame of `jr.lie_frame` on the pair
+  restricted to the configuration's charts, so no chart switch inside the jvps, the
+  scaled singular values of all three spans, and the validity status).
 - `sympy`: the same frame derived symbolically (chart 0 forms in closed form,
   brackets by symbolic Jacobians), common-subexpression elimination, lambdified to
   NumPy and evaluated on whole arrays, then `np.linalg.svd`. Its "compile" is the
@@ -67,6 +70,14 @@ def _lie_frame(pair):
     def frame(p):
         F, _ = jr.lie_frame(lambda q: pair.rolling_fields(q, check=False), p, 3)
         return F, jnp.linalg.svd(F, compute_uv=False)
+
+    return jax.jit(jax.vmap(frame))
+
+
+def _growth_vector(pair):
+    def frame(p):
+        gv = jr.growth_vector(pair, p, 3, throw=False)
+        return gv.frame, gv.singular_values[-1]
 
     return jax.jit(jax.vmap(frame))
 
@@ -135,6 +146,7 @@ def main():
     rows = {}
     routes = [
         ("lie_frame", lambda: _lie_frame(pair)),
+        ("growth_vector", lambda: _growth_vector(pair)),
         ("compose", lambda: _composed(pair, False)),
     ]
     if not args.no_checked:

@@ -5,8 +5,8 @@ without redundant elements; `lie_frame` evaluates a whole Hall basis of a frame 
 fields at once (sharing every primal and batching the jvps of each level with
 `jax.vmap`); `growth_vector` turns the frame into ranks with a scale-aware tolerance.
 The paper's Algorithm 3.1 is `controllability` (rank over sampled configurations),
-`rank_sweep` (over a family of pairs) and `reachable` (is a target on the leaf through
-the start?).
+`rank_sweep` (over a family of pairs) and `reachability` (is a target on the leaf
+through the start?).
 """
 
 import math
@@ -75,8 +75,8 @@ def lie_bracket(X: Callable, Y: Callable) -> LieBracket:
         X3 = jr.lie_bracket(X1, X2)
         X4 = jr.lie_bracket(X1, X3)
 
-    To evaluate many brackets of one frame of fields at once, `jr.lie_frame` is
-    faster: it shares the primal and batches the jvps of each depth.
+    To evaluate many brackets of one frame of fields at once, `jr.lie_frame`
+    compiles faster: it shares the primal and batches the jvps of each depth.
     """
     if not callable(X) or not callable(Y):
         raise TypeError("lie_bracket: both arguments must be callables p -> p'.")
@@ -219,11 +219,15 @@ def lie_frame(
     that vanishes identically comes out as round-off of relative size `eps` against
     its scale, which is what `growth_vector`'s tolerance is measured against.
 
-    Each degree is one `jax.vmap` of jvps of the previous degree's frame function,
-    so the whole frame costs far less to compile and run than composing
-    `jr.lie_bracket`s; the values agree to round-off.
+    Each degree is one `jax.vmap` of jvps of the previous degree's frame function
+    (only along the columns each new bracket needs), so the frame compiles in about
+    half the time of the same brackets composed with `jr.lie_bracket` (see
+    `bench/bench_lie.py`); the values agree to round-off.
     """
     p = as_float(p)
+    p = eqx.error_if(
+        p, ~jnp.all(jnp.isfinite(p)), "lie_frame: the point `p` contains NaN or inf."
+    )
     m = jax.eval_shape(lambda q: fields(q, *args), p).shape[-1]
     return _frame_function(lambda q: fields(q, *args), m, depth)(p)
 
@@ -370,6 +374,9 @@ def _growth(pair, coords, charts, depth: int, rtol):
     return frame, scales, tuple(svs), jnp.stack(ranks).astype(jnp.int32), status
 
 
+_growth_jit = eqx.filter_jit(_growth)
+
+
 def growth_vector(
     pair: ContactPair,
     p,
@@ -400,12 +407,12 @@ def growth_vector(
     rtol_ = default_rtol(dtype) if rtol is None else rtol
     static = _static_pair(pair, cfg.charts)
     if static is None:
-        frame, scales, svs, ranks, status = _growth(
+        frame, scales, svs, ranks, status = _growth_jit(
             pair, cfg.coords, cfg.charts, depth, rtol_
         )
     else:
-        frame, scales, svs, ranks, _ = _growth(
-            *static[:1], cfg.coords, static[1], depth, rtol_
+        frame, scales, svs, ranks, _ = _growth_jit(
+            static[0], cfg.coords, static[1], depth, rtol_
         )
         status = pair.status(cfg)
     result = _status_result(status)
@@ -450,6 +457,14 @@ def sample_configs(
     chart's domain shrunk by `margin` of its width (away from the edges, where the
     sphere's charts are singular), unbounded coordinates in `[-extent, extent]`,
     `psi` uniform in `[-pi, pi)`. Returns a batched `jr.Config` (leading axis)."""
+    if not (
+        isinstance(num_samples, (int, np.integer))
+        and not isinstance(num_samples, bool)
+        and num_samples >= 1
+    ):
+        raise ValueError(
+            f"sample_configs: `num_samples` must be a positive int, got {num_samples!r}."
+        )
     rng = np.random.default_rng(seed)
     if pair.is_disk:
         combos = [(0, 0)]
