@@ -149,6 +149,11 @@ def plan_many(pair: ContactPair, p0s, pfs, **kwargs) -> Plan:
         )
     p0s = p0s if isinstance(p0s, Config) else jax.vmap(Config)(jnp.asarray(p0s))
     pfs = pfs if isinstance(pfs, Config) else jax.vmap(Config)(jnp.asarray(pfs))
+    if p0s.coords.ndim != 2 or p0s.coords.shape != pfs.coords.shape:
+        raise ValueError(
+            "plan_many: `p0s` and `pfs` must be batches of the same size, shape "
+            f"(B, 5), got {p0s.coords.shape} and {pfs.coords.shape}."
+        )
     opts = _options(p0s.coords.dtype, kwargs)
     fn = _batched_ball(opts)
     return fn(pair, p0s, pfs)
@@ -228,7 +233,7 @@ def _refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_i
     x0 = vertices[free].reshape(-1)
     sol = optx.least_squares(
         residual,
-        optx.LevenbergMarquardt(rtol=1e-14, atol=1e-14),
+        optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
         options=dict(jac="bwd"),
         max_steps=n_iter,
