@@ -125,15 +125,17 @@ def bench_general(name, pair, n, u2_scale, tol):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    ap.add_argument("--n", type=int, default=20, help="plans per general pair")
     args = ap.parse_args(argv)
     q = args.quick
+    n_general = 2 if q else args.n
     out = {"machine": machine(), "float": "float64", "results": []}
     out["results"].append(bench_ball(16 if q else 256, 3 if q else 10, 2 if q else 5))
     out["results"].append(
         bench_general(
             "ellipsoid(1, 0.8, 1.3) on plane",
             jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()),
-            2 if q else 20,
+            n_general,
             0.5,
             1e-8,
         )
@@ -142,7 +144,7 @@ def main(argv=None):
         bench_general(
             "unit ball on ball of radius 2",
             jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)),
-            2 if q else 20,
+            n_general,
             0.5,
             1e-8,
         )
