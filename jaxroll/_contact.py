@@ -55,23 +55,23 @@ class Config(eqx.Module):
 
     @property
     def u1(self) -> Array:
-        return self.coords[:-3]
+        return self.coords[..., :-3]
 
     @property
     def u2(self) -> Array:
-        return self.coords[-3:-1]
+        return self.coords[..., -3:-1]
 
     @property
     def psi(self) -> Array:
-        return self.coords[-1]
+        return self.coords[..., -1]
 
     @property
     def chart1(self) -> Array:
-        return self.charts[0]
+        return self.charts[..., 0]
 
     @property
     def chart2(self) -> Array:
-        return self.charts[1]
+        return self.charts[..., 1]
 
 
 def as_config(p: Any, dim: int = 5) -> Config:
