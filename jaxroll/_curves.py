@@ -25,7 +25,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._custom_types import Coords, Point, Scalar
-from ._geometry import chart_jet, local_geometry
+from ._geometry import chart_jet, local_geometry, parameters_finite
 from ._misc import as_float, inv2, safe_norm
 from ._surface import AbstractSurface, Plane, Sphere
 
@@ -467,6 +467,15 @@ class Geodesic(AbstractCurve):
         if isinstance(surface, (Plane, Sphere)):
             self.solution = None
         else:
+            # The geodesic equation is integrated now: NaN here would only show up
+            # as the solver's "maximum number of steps" error.
+            finite = parameters_finite((surface, self.start, self.heading, self.length))
+            self.start = eqx.error_if(
+                self.start,
+                ~finite,
+                "Geodesic: `start`, `heading`, `length` and the surface's parameters "
+                "must be finite, got NaN or inf.",
+            )
             self.solution = self._integrate(rtol, atol)
 
     def _initial_velocity(self) -> Coords:

@@ -3,13 +3,14 @@ Proposition 4.2; MATH.md section 6)."""
 
 from typing import Any, Literal
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._contact import ContactPair, as_config
 from ._curves import as_curve
-from ._geometry import local_geometry
+from ._geometry import geometry_status, local_geometry
 from ._lift import lift, rechart
 from ._misc import as_float, det2
 from ._results import RESULTS
@@ -119,9 +120,32 @@ def curvature_integral(
 
     def density(q):
         g = local_geometry(surface, q, chart)
-        return det2(g.curvature) * det2(g.metric)
+        status = geometry_status(surface, q, chart, g)
+        return det2(g.curvature) * det2(g.metric), status
 
     q = c[None, None, :] + s_nodes[None, :, None] * rel[:, None, :]
-    dens = jax.vmap(jax.vmap(density))(q)
+    dens, status = jax.vmap(jax.vmap(density))(q)
+    _, status_loop = jax.vmap(density)(gamma)
     inner = jnp.sum(dens * (s_nodes * s_weights)[None, :], axis=1)
-    return jnp.sum(inner * cross * t_weights)
+    out = jnp.sum(inner * cross * t_weights)
+    # Every quadrature node must be a regular point of the chart: a region that
+    # leaves the chart's domain or covers a singular point (a pole) would give a
+    # finite but wrong integral.
+    status = jnp.concatenate([status.reshape(-1), status_loop])
+    code = jnp.where(
+        jnp.any(status == 1),
+        1,
+        jnp.where(jnp.any(status == 3), 3, jnp.where(jnp.any(status == 2), 2, 0)),
+    )
+    return eqx.branched_error_if(out, code != 0, code, _INTEGRAL_MESSAGES)
+
+
+_INTEGRAL_MESSAGES = (
+    "",
+    "curvature_integral: the loop, `center` or the surface's parameters contain NaN "
+    "or inf.",
+    "curvature_integral: the region swept from `center` to the loop leaves the "
+    "domain of the chart; use a loop (and center) inside one chart.",
+    "curvature_integral: the chart is singular inside the region (e.g. a pole of the "
+    "sphere's chart 0); express the loop in a chart that is regular over its region.",
+)

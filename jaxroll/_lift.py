@@ -131,7 +131,7 @@ def rechart(pair: ContactPair, p, charts: ArrayLike) -> Config:
     (by the principal angle between the old and new `x` axes, so `psi` stays
     continuous). The same physical configuration: `pair.pose` is unchanged."""
     p = pair.config(p)
-    charts = jnp.asarray(charts, jnp.int32)
+    charts = pair.config(Config(p.coords, charts)).charts
     psi = p.psi
     qs = []
     for i, (surf, q, c) in enumerate(
@@ -451,6 +451,28 @@ class Trajectory(eqx.Module):
 # ------------------------------------------------------------------------ lift
 
 
+def _check_options(rtol, atol, curve_tol, chart_margin, max_steps) -> None:
+    """Trace-time checks of the numeric options given as Python numbers."""
+    for name, value in (
+        ("rtol", rtol),
+        ("atol", atol),
+        ("curve_tol", curve_tol),
+        ("chart_margin", chart_margin),
+    ):
+        if isinstance(value, jax.core.Tracer) or np.ndim(value) != 0:
+            continue
+        if not (np.isfinite(float(value)) and float(value) >= 0):
+            raise ValueError(f"lift: `{name}` must be finite and >= 0, got {value!r}.")
+    if max_steps is not None and not (
+        isinstance(max_steps, (int, np.integer))
+        and not isinstance(max_steps, bool)
+        and max_steps >= 1
+    ):
+        raise ValueError(
+            f"lift: `max_steps` must be a positive int (or None), got {max_steps!r}."
+        )
+
+
 def _default_tols(dtype) -> tuple[float, float]:
     return (1e-9, 1e-9) if dtype == jnp.float64 else (1e-5, 1e-5)
 
@@ -476,7 +498,7 @@ def lift(
     max_steps: int = 4096,
     ts: ArrayLike | None = None,
     n_save: int = 101,
-    chart_margin: float = 0.2,
+    chart_margin: float = 0.5,
     adjoint: diffrax.AbstractAdjoint | None = None,
     curve_tol: float | None = None,
     throw: bool = True,
@@ -498,17 +520,24 @@ def lift(
       even pass through a pole of its chart.
     - `on`: `"obj2"` (default: the curve is the contact point's path on obj2, e.g. a
       plane path) or `"obj1"`.
-    - `solver`: any diffrax ODE solver (default `diffrax.Tsit5()`).
+    - `solver`: any diffrax ODE solver (default `diffrax.Dopri8()` in float64, the
+      most efficient at tight tolerances, `diffrax.Tsit5()` in float32).
     - `rtol`, `atol`: tolerances of the default `diffrax.PIDController` (default 1e-9
       in float64, 1e-5 in float32).
-    - `dt0`: initial step (default: chosen by diffrax); required for fixed steps.
+    - `dt0`: initial step (default 1/64 for adaptive controllers, which adapt it at
+      once); required for fixed steps.
     - `stepsize_controller`: overrides the default PID controller (e.g.
       `diffrax.ConstantStepSize()` with `dt0`). The curve's `jump_ts` are added with
       `diffrax.ClipStepSizeController` for adaptive controllers.
     - `max_steps`: solver step budget (`RESULTS.max_steps` when exhausted).
     - `ts`: save times in `[0, 1]` (1-d, increasing); else `n_save` equally spaced.
+      Interior save times are interpolated from the solver's dense output; when all
+      save times are 0 or 1 (e.g. `n_save=2`) nothing is interpolated, which is
+      markedly faster for large batches.
     - `chart_margin`: a contact point closer than this (in chart coordinates) to the
-      edge of its chart moves to the best chart of its atlas.
+      edge of its chart moves to the best chart of its atlas (when there is a better
+      one). The default 0.5 keeps sphere points at least 0.5 rad from a pole of their
+      chart (every point of the sphere is at least pi/4 inside one of its charts).
     - `adjoint`: diffrax adjoint for reverse-mode autodiff (default
       `diffrax.RecursiveCheckpointAdjoint()`).
     - `curve_tol`: tolerance of the start check (default 1e-8 float64, 1e-4 float32,
@@ -553,12 +582,13 @@ def lift(
             raise ValueError(
                 f"lift: `ts` must be a non-empty 1-d array, got {ts_concrete.shape}."
             )
-        if (
-            np.any(ts_concrete < 0)
-            or np.any(ts_concrete > 1)
-            or np.any(np.diff(ts_concrete) < 0)
+        if not np.all((ts_concrete >= 0) & (ts_concrete <= 1)) or np.any(
+            np.diff(ts_concrete) < 0
         ):
-            raise ValueError("lift: `ts` must be increasing and lie in [0, 1].")
+            raise ValueError(
+                "lift: `ts` must be increasing and lie in [0, 1] (no NaN), got "
+                f"{ts_concrete.tolist()}."
+            )
         ts = jnp.asarray(ts_concrete, dtype)
     if ts.ndim != 1:
         raise ValueError(f"lift: `ts` must be a 1-d array, got shape {ts.shape}.")
@@ -567,6 +597,7 @@ def lift(
     atol = atol_d if atol is None else atol
     if curve_tol is None:
         curve_tol = 1e-8 if dtype == jnp.float64 else 1e-4
+    _check_options(rtol, atol, curve_tol, chart_margin, max_steps)
 
     # Non-finite inputs: integrate a harmless stand-in (all inexact inputs set to 1),
     # report `nonfinite_input`, and return NaN.
@@ -602,7 +633,10 @@ def lift(
         _point_status(pair.obj2, p_start.u2, p_start.chart2),
     )
 
-    inner = diffrax.Tsit5() if solver is None else solver
+    if solver is None:
+        inner = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
+    else:
+        inner = solver
     if isinstance(inner, _ChartSwitching):
         inner = inner.solver
     wrapped = _ChartSwitching(inner)
@@ -669,7 +703,14 @@ def lift(
         (res == RESULTS.successful) & nonfinite_out, RESULTS.chart_singular, res
     )
     res = RESULTS.where(start_status == 3, RESULTS.chart_singular, res)
-    res = RESULTS.where((start_status == 2) | outside0, RESULTS.outside_domain, res)
+    # p0 itself must lie in its charts: the chart formula continued outside its
+    # domain can flip the frame, and re-expressing psi from there would be wrong.
+    outside_p0 = (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
+        pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
+    )
+    res = RESULTS.where(
+        (start_status == 2) | outside0 | outside_p0, RESULTS.outside_domain, res
+    )
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
 
