@@ -40,8 +40,35 @@ def pose_check(pair: ContactPair, trajectory, corners=None) -> PoseCheck:
     on smooth pieces. A stencil that straddles a corner of the path (where the
     rolling axis jumps) is only O(dt) accurate; pass the corner times `corners`
     (e.g. a polyline's `jump_ts`) to leave those samples out (reported as 0)."""
+    if not isinstance(pair, ContactPair):
+        raise TypeError(
+            f"pose_check: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
+        )
+    if not all(hasattr(trajectory, k) for k in ("ts", "states", "charts", "poses")):
+        raise TypeError(
+            "pose_check: `trajectory` must be a jr.Trajectory (or have `ts`, `states`, "
+            f"`charts` and `poses`), got {type(trajectory).__name__}."
+        )
     ts = trajectory.ts
     g = trajectory.poses
+    n = ts.shape[0] if ts.ndim == 1 else 0
+    if n < 3 or g.shape != (n, 4, 4):
+        raise ValueError(
+            "pose_check: needs one trajectory with at least 3 samples (central "
+            f"differences): `ts` of shape (N,) and `poses` (N, 4, 4), got {ts.shape} "
+            f"and {g.shape}. Lift with more save times (`n_save=` or `ts=`)."
+        )
+    finite = (
+        jnp.all(jnp.isfinite(ts))
+        & jnp.all(jnp.isfinite(g))
+        & jnp.all(jnp.isfinite(trajectory.states))
+    )
+    g = eqx.error_if(
+        g,
+        ~finite,
+        "pose_check: the trajectory contains NaN or inf (a failed lift? see "
+        "`trajectory.result`).",
+    )
 
     def frames(state, charts):
         return pair.contact_frames(Config(state, charts))

@@ -97,11 +97,43 @@ def design_loop(
 
     if (holonomy is None) == (target is None):
         raise ValueError("design_loop: give exactly one of `holonomy=` or `target=`.")
+    for name, value in (
+        ("harmonics", harmonics),
+        ("restarts", restarts),
+        ("steps", steps),
+    ):
+        if not (
+            isinstance(value, (int, np.integer))
+            and not isinstance(value, bool)
+            and value >= 1
+        ):
+            raise ValueError(
+                f"design_loop: `{name}` must be a positive int, got {value!r}."
+            )
     p0 = as_config(p0, pair.dim)
+    # Checked here: NaN would otherwise only show as no convergence after all steps.
+    if not isinstance(p0.coords, jax.core.Tracer) and not bool(
+        jnp.all(jnp.isfinite(p0.coords))
+    ):
+        raise ValueError(
+            f"design_loop: `p0` contains NaN or inf: {np.asarray(p0.coords).tolist()}."
+        )
+    if holonomy is not None and not isinstance(holonomy, jax.core.Tracer):
+        if not np.all(np.isfinite(np.asarray(holonomy, dtype=float))):
+            raise ValueError(
+                f"design_loop: `holonomy` must be finite, got {holonomy!r}."
+            )
     dtype = p0.coords.dtype
     _, c1_0, _, _ = pair.contact_frames(p0)
     if target is not None:
         pf = as_config(target, pair.dim)
+        if not isinstance(pf.coords, jax.core.Tracer) and not bool(
+            jnp.all(jnp.isfinite(pf.coords))
+        ):
+            raise ValueError(
+                "design_loop: `target` contains NaN or inf: "
+                f"{np.asarray(pf.coords).tolist()}."
+            )
         if not bool(jnp.allclose(pf.u2, p0.u2)) or int(pf.chart2) != int(p0.chart2):
             raise ValueError(
                 "design_loop: `target` must have the same contact point on obj2 as p0 "
