@@ -132,10 +132,12 @@ def curvature_integral(
     # leaves the chart's domain or covers a singular point (a pole) would give a
     # finite but wrong integral.
     status = jnp.concatenate([status.reshape(-1), status_loop])
+    # (leaving the domain is reported first: near a chart's singular edge, such as
+    # the sphere's pole, nodes may also count as singular)
     code = jnp.where(
         jnp.any(status == 1),
         1,
-        jnp.where(jnp.any(status == 3), 3, jnp.where(jnp.any(status == 2), 2, 0)),
+        jnp.where(jnp.any(status == 2), 2, jnp.where(jnp.any(status == 3), 3, 0)),
     )
     return eqx.branched_error_if(out, code != 0, code, _INTEGRAL_MESSAGES)
 

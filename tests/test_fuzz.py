@@ -387,7 +387,7 @@ def bad_times(rng):
     else:
         ts = ts[::-1].copy()
         ts[0] += 1e-3  # strictly decreasing somewhere
-    return jnp.asarray(ts)
+    return ts  # NumPy float64: 1 + 1e-9 would round to 1 in float32
 
 
 def structure_cases(rng):
