@@ -14,6 +14,7 @@ from jaxroll import curves
 FLOAT64 = jnp.zeros(()).dtype == jnp.float64
 
 TOL = 1e-12 if FLOAT64 else 1e-5
+TOL9 = 1e-9 if FLOAT64 else 2e-4  # derivatives, integrated geodesics
 
 
 _deriv = eqx.filter_jit(lambda c, t: c.derivative(t))
@@ -40,17 +41,18 @@ def test_polyline_vertices_segments_and_corners():
     for k in range(3):
         expected = (v[k + 1] - v[k]) * 3
         for t in (knots[k], 0.5 * (knots[k] + knots[k + 1])):
-            np.testing.assert_allclose(deriv(c, t), expected, atol=1e-9)
+            np.testing.assert_allclose(deriv(c, t), expected, atol=TOL9)
     # just before a corner the solver sees the previous segment
-    before = np.nextafter(knots[1], 0)
-    np.testing.assert_allclose(deriv(c, before), (v[1] - v[0]) * 3, atol=1e-9)
+    dtype = np.dtype(jnp.result_type(float))
+    before = np.nextafter(dtype.type(knots[1]), dtype.type(0))
+    np.testing.assert_allclose(deriv(c, before), (v[1] - v[0]) * 3, atol=TOL9)
     np.testing.assert_allclose(float(c.chart_length()), 1 + 2 + 2, atol=TOL)
 
 
 def test_polyline_custom_knots_and_errors():
     c = curves.Polyline(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), [0, 0.25, 1])
     np.testing.assert_allclose(at(c, 0.125), [0.5, 0.0], atol=TOL)
-    np.testing.assert_allclose(deriv(c, 0.5), [0.0, 1 / 0.75], atol=1e-9)
+    np.testing.assert_allclose(deriv(c, 0.5), [0.0, 1 / 0.75], atol=TOL9)
     with pytest.raises(ValueError, match="increasing times from 0 to 1"):
         curves.Polyline(np.zeros((3, 2)), [0, 0.5, 0.4])
     with pytest.raises(ValueError, match=r"shape \(n, 2\)"):
@@ -76,7 +78,7 @@ def test_arc_and_circle_closed_forms():
     area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
     np.testing.assert_allclose(area, np.pi * 1.5**2, rtol=1e-3)
     cw = curves.Circle([0.0, 0.0], 1.5, clockwise=True)
-    np.testing.assert_allclose(deriv(cw, 0.0), [0.0, -2 * np.pi * 1.5], atol=1e-9)
+    np.testing.assert_allclose(deriv(cw, 0.0), [0.0, -2 * np.pi * 1.5], atol=TOL9)
 
 
 def test_fourier_loop_starts_closes_and_differentiates():
@@ -84,14 +86,14 @@ def test_fourier_loop_starts_closes_and_differentiates():
     a, b = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
     c = curves.FourierLoop([0.2, -0.4], a, b)
     np.testing.assert_allclose(at(c, 0.0), [0.2, -0.4], atol=TOL)
-    np.testing.assert_allclose(at(c, 1.0), [0.2, -0.4], atol=1e-9)
+    np.testing.assert_allclose(at(c, 1.0), [0.2, -0.4], atol=TOL9)
     t = 0.37
     k = np.arange(1, 4)
     expected = (
         -(2 * np.pi * k * np.sin(2 * np.pi * k * t)) @ a
         + (2 * np.pi * k * np.cos(2 * np.pi * k * t)) @ b
     )
-    np.testing.assert_allclose(deriv(c, t), expected, atol=1e-9)
+    np.testing.assert_allclose(deriv(c, t), expected, atol=TOL9)
     with pytest.raises(ValueError, match="same shape"):
         curves.FourierLoop([0.0, 0.0], a, b[:2])
 
@@ -116,6 +118,7 @@ def test_spline_matches_scipy(closed):
     np.testing.assert_allclose(s.jump_ts, np.linspace(0, 1, 7)[1:-1])
 
 
+@pytest.mark.skipif(not FLOAT64, reason="finite differences need float64")
 def test_spline_gradient_wrt_points():
     p = jnp.asarray(np.random.default_rng(3).normal(size=(6, 2)))
     f = lambda p: jnp.sum(curves.Spline(p)(jnp.asarray(0.41)) ** 2)
@@ -155,7 +158,7 @@ def test_geodesic_sphere_is_a_great_circle_through_the_pole():
     np.testing.assert_allclose(
         np.asarray(s.embed(jnp.asarray(q))),
         np.asarray(g.point(s, 0, jnp.asarray(0.2))),
-        atol=1e-9,
+        atol=TOL9,
     )
 
 
@@ -166,9 +169,9 @@ def test_geodesic_by_integration_matches_great_circle():
     generic = curves.Geodesic(jr.Ellipsoid(1.0, 1.0, 1.0), start, heading, length)
     assert generic.solution is not None and closed.solution is None
     for t in (0.3, 1.0):
-        np.testing.assert_allclose(at(generic, t), at(closed, t), atol=1e-9)
+        np.testing.assert_allclose(at(generic, t), at(closed, t), atol=TOL9)
     np.testing.assert_allclose(
-        float(generic.end_heading()), float(closed.end_heading()), atol=1e-8
+        float(generic.end_heading()), float(closed.end_heading()), atol=TOL9
     )
 
 
@@ -182,9 +185,13 @@ def test_geodesic_on_ellipsoid_has_constant_speed_and_normal_acceleration():
         acc = jax.jvp(
             lambda t: jax.jvp(f, (t,), (jnp.ones(()),))[1], (t,), (jnp.ones(()),)
         )[1]
-        np.testing.assert_allclose(float(jnp.linalg.norm(vel)), 1.7, rtol=1e-7)
+        np.testing.assert_allclose(
+            float(jnp.linalg.norm(vel)), 1.7, rtol=1e-7 if FLOAT64 else 1e-4
+        )
         jac = jax.jacfwd(e.embed)(g(t))
-        np.testing.assert_allclose(np.asarray(jac.T @ acc), 0.0, atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(jac.T @ acc), 0.0, atol=1e-5 if FLOAT64 else 1e-2
+        )
 
 
 def test_user_curve_params_and_errors():
@@ -192,7 +199,7 @@ def test_user_curve_params_and_errors():
     np.testing.assert_allclose(at(c, 0.5), [1.0, 1.5], atol=TOL)
     assert curves.as_curve(c) is c
     bare = curves.as_curve(lambda t: jnp.stack([t, t**2]))
-    np.testing.assert_allclose(deriv(bare, 0.5), [1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(deriv(bare, 0.5), [1.0, 1.0], atol=TOL)
 
     def branchy(t):
         if t > 0.5:
