@@ -10,6 +10,7 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Int
 
@@ -31,13 +32,25 @@ class Config(eqx.Module):
 
     def __init__(self, coords: ArrayLike, charts: ArrayLike = (0, 0)):
         self.coords = as_float(coords)
-        charts = jnp.asarray(charts)
-        if not jnp.issubdtype(charts.dtype, jnp.integer):
+        # Charts known at trace time stay NumPy arrays, so that `chart1`/`chart2` are
+        # Python ints and the geometry dispatches statically (no `lax.switch` over
+        # the atlas inside the nested jvps of Lie brackets and lifts). Traced
+        # charts (a Config passed into `jit`, or made from traced indices) stay
+        # traced and dispatch with `lax.switch`.
+        if isinstance(charts, jax.core.Tracer):
+            dtype = charts.dtype
+        else:
+            charts = np.asarray(charts)
+            dtype = charts.dtype
+        if not jnp.issubdtype(dtype, jnp.integer):
             raise TypeError(
                 f"Config: `charts` must be integer chart indices, got dtype "
-                f"{charts.dtype}."
+                f"{dtype}."
             )
-        self.charts = charts.astype(jnp.int32)
+        if isinstance(charts, jax.core.Tracer):
+            self.charts = charts.astype(jnp.int32)
+        else:
+            self.charts = charts.astype(np.int32)
 
     @classmethod
     def make(cls, u1, u2, psi, charts=(0, 0)) -> "Config":
@@ -67,11 +80,19 @@ class Config(eqx.Module):
 
     @property
     def chart1(self) -> Array:
-        return self.charts[..., 0]
+        """obj1's chart index: a Python int when known at trace time."""
+        return _static_index(self.charts[..., 0])
 
     @property
     def chart2(self) -> Array:
-        return self.charts[..., 1]
+        """obj2's chart index: a Python int when known at trace time."""
+        return _static_index(self.charts[..., 1])
+
+
+def _static_index(c):
+    if isinstance(c, np.ndarray) and c.shape == ():
+        return int(c)
+    return c
 
 
 def as_config(p: Any, dim: int = 5) -> Config:

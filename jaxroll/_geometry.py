@@ -1,14 +1,17 @@
 """Gaussian frame and the metric, curvature and torsion forms, by autodiff.
 
-Everything is derived from one pass of nested forward-mode derivatives of the chart
-(`f`, `[f_u f_v]`, and the second derivatives together), then combined in closed form
-(MATH.md section 1). The Lie-bracket code differentiates these three more times, so
+Everything is derived from the chart's jet (`f`, `[f_u f_v]` and the second
+derivatives together: explicit for the built-in surfaces, one pass of nested
+forward-mode autodiff for user charts), then combined in closed form (MATH.md
+section 1); a surface may also give its whole local geometry in closed form (the
+sphere and the plane do). The Lie-bracket code differentiates these three more times, so
 nothing here is computed twice.
 """
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from ._custom_types import ChartIndex, Coords
@@ -70,16 +73,15 @@ class Geometry(eqx.Module):
 
 def chart_jet(surface: AbstractSurface, q: Coords, chart: ChartIndex):
     """`(f, J, H)`: the point (3,), `J = [f_u f_v]` (3, 2) and second derivatives
-    `H[:, i, j] = d^2 f / dq_i dq_j` (3, 2, 2), from one nested forward pass."""
-    f = lambda q: surface.embed(q, chart)
-    basis = jnp.eye(2, dtype=q.dtype)
-
-    def first(q):
-        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(basis)
-        return jac, (val, jac)
-
-    hess, (val, jac) = jax.jacfwd(first, has_aux=True)(q)
-    return val, jac, hess
+    `H[:, i, j] = d^2 f / dq_i dq_j` (3, 2, 2): the surface's explicit jet where it
+    has one (built-ins), else one nested forward pass of the chart. A traced chart
+    index dispatches with `lax.switch`."""
+    if isinstance(chart, (int, np.integer)):
+        return surface._jet(q, int(chart))
+    if surface.num_charts == 1:
+        return surface._jet(q, 0)
+    branches = [lambda q, i=i: surface._jet(q, i) for i in range(surface.num_charts)]
+    return jax.lax.switch(jnp.clip(chart, 0, surface.num_charts - 1), branches, q)
 
 
 def forms_from_jet(val, jac, hess, sign) -> Geometry:
@@ -121,10 +123,32 @@ def forms_from_jet(val, jac, hess, sign) -> Geometry:
     )
 
 
+def _static_geometry(surface: AbstractSurface, q: Coords, i: int) -> Geometry:
+    closed = surface._closed_form_geometry(q, i)
+    if closed is not None:
+        return Geometry(*closed)
+    val, jac, hess = surface._jet(q, i)
+    return forms_from_jet(val, jac, hess, surface.orientation_sign(i, dtype=q.dtype))
+
+
 def local_geometry(surface: AbstractSurface, q: Coords, chart: ChartIndex = 0):
     """`geometry` without input checks: for library internals that handle singular
-    points with result codes (lifts) or already validated inputs."""
+    points with result codes (lifts) or already validated inputs.
+
+    A Python-int chart (the usual case: `Config` keeps charts known at trace time
+    static) dispatches statically to the surface's closed form or explicit jet; a
+    traced chart index switches over the atlas (`lax.switch`)."""
     q = as_float(q)
+    if isinstance(chart, (int, np.integer)):
+        return _static_geometry(surface, q, int(chart))
+    if surface.num_charts == 1:
+        return _static_geometry(surface, q, 0)
+    if surface._closed_form_geometry(q, 0) is not None:
+        branches = [
+            lambda q, i=i: _static_geometry(surface, q, i)
+            for i in range(surface.num_charts)
+        ]
+        return jax.lax.switch(jnp.clip(chart, 0, surface.num_charts - 1), branches, q)
     val, jac, hess = chart_jet(surface, q, chart)
     sign = surface.orientation_sign(chart, dtype=q.dtype)
     return forms_from_jet(val, jac, hess, sign)

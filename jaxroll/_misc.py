@@ -1,5 +1,6 @@
 """Small numerical helpers shared by several modules."""
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
@@ -41,6 +42,11 @@ def inv2(a: Array) -> Array:
     det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
     adj = jnp.stack([jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])])
     return adj / jnp.where(det == 0, 1.0, det)
+
+
+def dot3(a: Array, b: Array) -> Array:
+    """`a . b` of two 3-vectors, unrolled (fusible under vmap, see `mm`)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def det2(a: Array) -> Array:

@@ -22,7 +22,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
 from ._custom_types import ChartIndex, Coords, Point
-from ._misc import as_float, safe_norm
+from ._misc import as_float, dot3, safe_norm
 
 _INF = math.inf
 
@@ -139,6 +139,20 @@ class AbstractSurface(eqx.Module):
     def _embed(self, q: Coords, i: int) -> Point:
         """`f_i(q)` for a static chart index `i`."""
 
+    def _jet(self, q: Coords, i: int) -> tuple[Point, Array, Array]:
+        """`(f, J, H)` of chart `i` at `q`: the point (3,), `J = [f_u f_v]` (3, 2)
+        and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2). Default: nested forward-mode
+        autodiff of `_embed`; built-ins override it with explicit derivatives, which
+        makes the Lie brackets (three more jvps on top) cheaper to compile and run.
+        """
+        return autodiff_jet(lambda q: self._embed(q, i), q)
+
+    def _closed_form_geometry(self, q: Coords, i: int) -> tuple | None:
+        """Optional closed form of the whole local geometry of chart `i`: a tuple
+        `(point, frame, metric, curvature, torsion, jacobian, normal_scale)` as in
+        `jr.Geometry`, or None (the default) to derive it from `_jet`."""
+        return None
+
     # ---------------------------------------------------------------- public API
 
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
@@ -219,6 +233,26 @@ class AbstractSurface(eqx.Module):
         return best, qs[best]
 
 
+def autodiff_jet(f: Callable, q: Coords) -> tuple[Point, Array, Array]:
+    """`(f, J, H)` of `f: R^2 -> R^3` at `q` from one nested forward pass."""
+    basis = jnp.eye(2, dtype=q.dtype)
+
+    def first(q):
+        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(basis)
+        return jac, (val, jac)
+
+    hess, (val, jac) = jax.jacfwd(first, has_aux=True)(q)
+    return val, jac, hess
+
+
+def _jet_from_columns(f, fu, fv, fuu, fuv, fvv):
+    jac = jnp.stack([fu, fv], axis=1)
+    hess = jnp.stack(
+        [jnp.stack([fuu, fuv], axis=1), jnp.stack([fuv, fvv], axis=1)], axis=1
+    )
+    return f, jac, hess
+
+
 def _finite_box(surface: AbstractSurface, i: int, clip: float = 10.0):
     lo, hi = surface.domain(i)
     lo = tuple(max(x, -clip) for x in lo)
@@ -264,6 +298,50 @@ def _sphere_chart(q, i, a, b, c):
     return jnp.stack([-a * cu * cv, b * su, c * cu * sv])
 
 
+def _sphere_jet(q, i, a, b, c):
+    """Explicit `(f, J, H)` of `_sphere_chart` (checked against autodiff in tests)."""
+    u, v = q[0], q[1]
+    cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
+    z = jnp.zeros_like(u)
+    if i == 0:
+        f = jnp.stack([a * cu * cv, -b * cu * sv, c * su])
+        fu = jnp.stack([-a * su * cv, b * su * sv, c * cu])
+        fv = jnp.stack([-a * cu * sv, -b * cu * cv, z])
+        fuv = jnp.stack([a * su * sv, b * su * cv, z])
+        fvv = jnp.stack([-a * cu * cv, b * cu * sv, z])
+    else:
+        f = jnp.stack([-a * cu * cv, b * su, c * cu * sv])
+        fu = jnp.stack([a * su * cv, b * cu, -c * su * sv])
+        fv = jnp.stack([a * cu * sv, z, c * cu * cv])
+        fuv = jnp.stack([-a * su * sv, z, -c * su * cv])
+        fvv = jnp.stack([a * cu * cv, z, -c * cu * sv])
+    # Both charts are f(u, v) with f_uu = -f componentwise up to the axis scales.
+    fuu = -f
+    return _jet_from_columns(f, fu, fv, fuu, fuv, fvv)
+
+
+def _sphere_geometry(q, i, r):
+    """Closed-form geometry of a sphere's chart `i` (MATH.md section 1): the outward
+    normal is `f / r`, `x = f_u / r`, `K = I / r`, `M = [[r, 0], [0, y.f_v]]`
+    (`y.f_v = r cos u` in chart 0, `-r cos u` in chart 1) and
+    `T = (0, y.f_uv / (r M_vv))`."""
+    f, jac, hess = _sphere_jet(q, i, r, r, r)
+    fu, fv, fuv = jac[:, 0], jac[:, 1], hess[:, 0, 1]
+    n = f / r
+    x = fu / r
+    y = jnp.cross(n, x)
+    mvv = dot3(y, fv)
+    zero = jnp.zeros_like(r)
+    metric = jnp.stack([jnp.stack([r, zero]), jnp.stack([zero, mvv])])
+    eye = jnp.eye(2, dtype=q.dtype)
+    curvature = eye / r
+    mvv_safe = jnp.where(mvv == 0, 1.0, mvv)
+    torsion = jnp.stack([zero, dot3(y, fuv) / (r * mvv_safe)])
+    normal_scale = jnp.abs(jnp.cos(q[0]))
+    frame = jnp.stack([x, y, n], axis=1)
+    return f, frame, metric, curvature, torsion, jac, normal_scale
+
+
 def _sphere_inverse(point, i, a, b, c):
     x, y, z = point[0] / a, point[1] / b, point[2] / c
     r = safe_norm(jnp.stack([x, y, z]))
@@ -306,6 +384,13 @@ class Sphere(AbstractSurface):
         r = self.radius.astype(q.dtype)
         return _sphere_chart(q, i, r, r, r)
 
+    def _jet(self, q, i):
+        r = self.radius.astype(q.dtype)
+        return _sphere_jet(q, i, r, r, r)
+
+    def _closed_form_geometry(self, q, i):
+        return _sphere_geometry(q, i, self.radius.astype(q.dtype))
+
     def inverse(self, point, chart=0):
         point = _check_point(point)
         r = self.radius.astype(point.dtype)
@@ -346,6 +431,9 @@ class Ellipsoid(AbstractSurface):
     def _embed(self, q, i):
         return _sphere_chart(q, i, *self._axes(q.dtype))
 
+    def _jet(self, q, i):
+        return _sphere_jet(q, i, *self._axes(q.dtype))
+
     def inverse(self, point, chart=0):
         point = _check_point(point)
         axes = self._axes(point.dtype)
@@ -366,6 +454,23 @@ class Plane(AbstractSurface):
 
     def _embed(self, q, i):
         return jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
+
+    def _jet(self, q, i):
+        eye = jnp.eye(3, 2, dtype=q.dtype)
+        return self._embed(q, i), eye, jnp.zeros((3, 2, 2), q.dtype)
+
+    def _closed_form_geometry(self, q, i):
+        dtype = q.dtype
+        eye2 = jnp.eye(2, dtype=dtype)
+        return (
+            self._embed(q, i),
+            jnp.eye(3, dtype=dtype),
+            eye2,
+            jnp.zeros((2, 2), dtype),
+            jnp.zeros((2,), dtype),
+            jnp.eye(3, 2, dtype=dtype),
+            jnp.ones((), dtype),
+        )
 
     def inverse(self, point, chart=0):
         return _check_point(point)[:2]
@@ -420,6 +525,21 @@ class Torus(AbstractSurface):
         w = R + r * jnp.cos(v)
         return jnp.stack([w * jnp.cos(u), w * jnp.sin(u), r * jnp.sin(v)])
 
+    def _jet(self, q, i):
+        R, r = self.R.astype(q.dtype), self.r.astype(q.dtype)
+        du, dv = _TORUS_SHIFTS[i]
+        u, v = q[0] + du, q[1] + dv
+        cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
+        w = R + r * cv
+        z = jnp.zeros_like(u)
+        f = jnp.stack([w * cu, w * su, r * sv])
+        fu = jnp.stack([-w * su, w * cu, z])
+        fv = jnp.stack([-r * sv * cu, -r * sv * su, r * cv])
+        fuu = jnp.stack([-w * cu, -w * su, z])
+        fuv = jnp.stack([r * sv * su, -r * sv * cu, z])
+        fvv = jnp.stack([-r * cv * cu, -r * cv * su, -r * sv])
+        return _jet_from_columns(f, fu, fv, fuu, fuv, fvv)
+
     def inverse(self, point, chart=0):
         point = _check_point(point)
         R = self.R.astype(point.dtype)
@@ -454,6 +574,19 @@ class Cylinder(AbstractSurface):
         r = self.radius.astype(q.dtype)
         u = q[0] + i * jnp.pi
         return jnp.stack([r * jnp.cos(u), r * jnp.sin(u), q[1]])
+
+    def _jet(self, q, i):
+        r = self.radius.astype(q.dtype)
+        u = q[0] + i * jnp.pi
+        cu, su = jnp.cos(u), jnp.sin(u)
+        z = jnp.zeros_like(u)
+        one = jnp.ones_like(u)
+        f = jnp.stack([r * cu, r * su, q[1]])
+        fu = jnp.stack([-r * su, r * cu, z])
+        fv = jnp.stack([z, z, one])
+        zero3 = jnp.stack([z, z, z])
+        fuu = jnp.stack([-r * cu, -r * su, z])
+        return _jet_from_columns(f, fu, fv, fuu, zero3, zero3)
 
     def inverse(self, point, chart=0):
         def inv(i, x):
@@ -605,6 +738,12 @@ class Atlas(AbstractSurface):
 
     def _embed(self, q, i):
         return self.charts[i]._embed(q, 0)
+
+    def _jet(self, q, i):
+        return self.charts[i]._jet(q, 0)
+
+    def _closed_form_geometry(self, q, i):
+        return self.charts[i]._closed_form_geometry(q, 0)
 
     def inverse(self, point, chart=0):
         return _chart_switch(

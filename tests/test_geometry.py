@@ -353,3 +353,38 @@ def test_structure_errors():
         jr.geometry(jr.Plane(), jnp.zeros(2), 1)
     with pytest.raises(ValueError, match=r"must have shape \(2,\)"):
         jr.geometry(jr.Plane(), jnp.zeros((4, 2)))
+
+
+# ------------------------------------------- explicit jets and closed forms
+
+
+BUILTINS = [
+    (jr.Sphere(RHO), 2),
+    (jr.Ellipsoid(1.0, 1.6, 0.7), 2),
+    (jr.Torus(2.0, 0.8), 3),
+    (jr.Cylinder(1.3), 2),
+    (jr.Plane(), 1),
+]
+
+
+@pytest.mark.parametrize("index", range(len(BUILTINS)))
+def test_explicit_jets_and_closed_forms_match_autodiff(index):
+    """The built-ins' hand-written `(f, J, H)` equal nested autodiff of their chart,
+    and a closed-form geometry (sphere, plane) equals the generic formulas of MATH.md
+    section 1 applied to the autodiff jet, in every chart."""
+    from jaxroll._geometry import _static_geometry, forms_from_jet
+    from jaxroll._surface import autodiff_jet
+
+    surface, num_charts = BUILTINS[index]
+    assert surface.num_charts == num_charts
+    qs = random_q(8, seed=20 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5))
+    for chart in range(num_charts):
+        for q in jnp.asarray(qs):
+            ref = autodiff_jet(lambda q: surface._embed(q, chart), q)
+            for a, b in zip(surface._jet(q, chart), ref, strict=True):
+                close(a, b)
+            sign = surface.orientation_sign(chart, dtype=q.dtype)
+            generic = forms_from_jet(*ref, sign)
+            fast = _static_geometry(surface, q, chart)
+            for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(generic), strict=True):
+                close(a, b)
