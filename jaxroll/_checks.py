@@ -1,7 +1,7 @@
 """The physical check of a rolling trajectory (MATH.md section 2): no slip, no spin.
 
 Independent of charts: from the sampled poses alone (central finite differences in
-time), the material point of obj1 at the contact must have zero velocity relative
+time, fourth order by default), the material point of obj1 at the contact must have zero velocity relative
 to obj2 and the relative angular velocity must have no component along the contact
 normal.
 """
@@ -16,10 +16,11 @@ from ._misc import safe_norm
 
 
 class PoseCheck(eqx.Module):
-    """Per interior sample (N - 2,): `slip` = |d/dt (g c1)| with c1 held fixed in
-    obj1's body, `spin` = |omega . n2|, and `speed` = |d/dt c2| (speed of the contact
-    point on obj2) to scale them. `max_slip`, `max_spin` are relative to the largest
-    speed, so they are O(dt^2) for a rolling trajectory."""
+    """Per interior sample (N - 2 for `order=2`, N - 4 for `order=4`): `slip` =
+    |d/dt (g c1)| with c1 held fixed in obj1's body, `spin` = |omega . n2|, and
+    `speed` = |d/dt c2| (speed of the contact point on obj2) to scale them.
+    `max_slip`, `max_spin` are relative to the largest speed, so they are
+    O(dt^order) for a rolling trajectory (and O(1) for one that slips or spins)."""
 
     slip: Array
     spin: Array
@@ -34,62 +35,101 @@ class PoseCheck(eqx.Module):
         return jnp.max(self.spin) / jnp.maximum(jnp.max(self.speed), 1e-300)
 
 
-def pose_check(pair: ContactPair, trajectory, corners=None) -> PoseCheck:
+def _stencil_weights(ts: Array, half: int) -> Array:
+    """First-derivative finite-difference weights (M, 2 * half + 1) at the interior
+    samples `ts[half:-half]`, exact for polynomials of degree 2 * half (Fornberg's
+    moment conditions, solved per sample; non-uniform save times are fine)."""
+    m = ts.shape[0] - 2 * half
+    width = 2 * half + 1
+    idx = jnp.arange(m)[:, None] + jnp.arange(width)[None, :]
+    offsets = ts[idx] - ts[half : half + m, None]  # (M, width)
+    h = (offsets[:, -1] - offsets[:, 0]) / (2 * half)
+    x = offsets / h[:, None]
+    powers = jnp.arange(width)
+    A = x[:, None, :] ** powers[None, :, None]  # (M, width [power], width [sample])
+    rhs = jnp.zeros((width,), ts.dtype).at[1].set(1.0)
+    w = jnp.linalg.solve(A, jnp.broadcast_to(rhs, (m, width))[..., None])[..., 0]
+    return w / h[:, None]
+
+
+def pose_check(
+    pair: ContactPair, trajectory, corners=None, *, order: int = 4
+) -> PoseCheck:
     """No-slip / no-spin check of `trajectory` (a `jr.Trajectory`, or anything with
-    `ts`, `states`, `charts`, `poses`) by central differences of its poses: O(dt^2)
-    on smooth pieces. A stencil that straddles a corner of the path (where the
-    rolling axis jumps) is only O(dt) accurate; pass the corner times `corners`
-    (e.g. a polyline's `jump_ts`) to leave those samples out (reported as 0)."""
+    `ts`, `states`, `charts`, `poses`) by central finite differences of its poses in
+    time: `order=4` (default, five-point stencils) or `order=2` (three-point), so
+    the check's own error is O(dt^order) on smooth pieces. A stencil that straddles
+    a corner of the path (where the rolling axis jumps) is only O(dt) accurate; pass
+    the corner times `corners` (e.g. a polyline's `jump_ts`, `plan.corner_ts`) to
+    leave those samples out (reported as 0)."""
     if not isinstance(pair, ContactPair):
         raise TypeError(
             f"pose_check: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
         )
+    if order not in (2, 4):
+        raise ValueError(f"pose_check: `order` must be 2 or 4, got {order!r}.")
     if not all(hasattr(trajectory, k) for k in ("ts", "states", "charts", "poses")):
         raise TypeError(
             "pose_check: `trajectory` must be a jr.Trajectory (or have `ts`, `states`, "
             f"`charts` and `poses`), got {type(trajectory).__name__}."
         )
+    half = order // 2
     ts = trajectory.ts
     g = trajectory.poses
     n = ts.shape[0] if ts.ndim == 1 else 0
-    if n < 3 or g.shape != (n, 4, 4):
+    if n < 2 * half + 1 or g.shape != (n, 4, 4):
         raise ValueError(
-            "pose_check: needs one trajectory with at least 3 samples (central "
-            f"differences): `ts` of shape (N,) and `poses` (N, 4, 4), got {ts.shape} "
-            f"and {g.shape}. Lift with more save times (`n_save=` or `ts=`)."
+            f"pose_check: needs one trajectory with at least {2 * half + 1} samples "
+            f"(central differences of order {order}): `ts` of shape (N,) and `poses` "
+            f"(N, 4, 4), got {ts.shape} and {g.shape}. Lift with more save times "
+            "(`n_save=` or `ts=`)."
         )
     finite = (
         jnp.all(jnp.isfinite(ts))
         & jnp.all(jnp.isfinite(g))
         & jnp.all(jnp.isfinite(trajectory.states))
     )
+    distinct = jnp.all(jnp.diff(ts) > 0)
     g = eqx.error_if(
         g,
         ~finite,
         "pose_check: the trajectory contains NaN or inf (a failed lift? see "
         "`trajectory.result`).",
     )
+    g = eqx.error_if(
+        g,
+        finite & ~distinct,
+        "pose_check: the save times `ts` must be strictly increasing (finite "
+        "differences divide by their spacing).",
+    )
 
     def frames(state, charts):
         return pair.contact_frames(Config(state, charts))
 
     F1, c1, F2, c2 = jax.vmap(frames)(trajectory.states, trajectory.charts)
-    dt = (ts[2:] - ts[:-2])[:, None, None]
-    dg = (g[2:] - g[:-2]) / dt
-    R = g[1:-1, :3, :3]
+    m = n - 2 * half
+    w = _stencil_weights(ts, half)  # (M, width)
+    idx = jnp.arange(m)[:, None] + jnp.arange(2 * half + 1)[None, :]
+
+    def deriv(x):
+        return jnp.einsum("mk,mk...->m...", w, x[idx])
+
+    mid = slice(half, half + m)
+    dg = deriv(g)
+    R = g[mid, :3, :3]
     dR, do = dg[:, :3, :3], dg[:, :3, 3]
-    c1m = c1[1:-1]
-    slip = safe_norm(jnp.einsum("nij,nj->ni", dR, c1m) + do)
+    slip = safe_norm(jnp.einsum("nij,nj->ni", dR, c1[mid]) + do)
     W = jnp.einsum("nij,nkj->nik", dR, R)  # Rdot R^T, skew
-    w = 0.5 * jnp.stack(
+    omega = 0.5 * jnp.stack(
         [W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], -1
     )
-    n2 = F2[1:-1, :, 2]
-    spin = jnp.abs(jnp.sum(w * n2, -1))
-    speed = safe_norm((c2[2:] - c2[:-2]) / dt[:, 0])
+    n2 = F2[mid, :, 2]
+    spin = jnp.abs(jnp.sum(omega * n2, -1))
+    speed = safe_norm(deriv(c2))
     if corners is not None:
         c = jnp.asarray(corners, ts.dtype).reshape(-1)
-        straddle = (ts[:-2, None] < c[None, :]) & (c[None, :] < ts[2:, None])
+        lo, hi = ts[: n - 2 * half], ts[2 * half :]
+        straddle = (lo[:, None] < c[None, :]) & (c[None, :] < hi[:, None])
         keep = ~jnp.any(straddle, axis=1)
         slip, spin = jnp.where(keep, slip, 0.0), jnp.where(keep, spin, 0.0)
     return PoseCheck(slip=slip, spin=spin, speed=speed)

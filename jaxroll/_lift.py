@@ -349,6 +349,11 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         return self.solver.interpolation_cls
 
     @property
+    def scan_kind(self):
+        # Read by `diffrax.ForwardMode` (lift sets the wrapped solver's to "lax").
+        return getattr(self.solver, "scan_kind", "lax")
+
+    @property
     def term_compatible_contr_kwargs(self):
         return self.solver.term_compatible_contr_kwargs
 
@@ -538,8 +543,10 @@ def lift(
       edge of its chart moves to the best chart of its atlas (when there is a better
       one). The default 0.5 keeps sphere points at least 0.5 rad from a pole of their
       chart (every point of the sphere is at least pi/4 inside one of its charts).
-    - `adjoint`: diffrax adjoint for reverse-mode autodiff (default
-      `diffrax.RecursiveCheckpointAdjoint()`).
+    - `adjoint`: diffrax adjoint for autodiff (default
+      `diffrax.RecursiveCheckpointAdjoint()`, reverse mode; pass
+      `diffrax.ForwardMode()` for `jax.jvp`/`jax.jacfwd`, cheaper when a curve has
+      few parameters).
     - `curve_tol`: tolerance of the start check (default 1e-8 float64, 1e-4 float32,
       relative to the size of the contact point in R^3).
     - `throw`: raise on failure (default). With `throw=False` the `result` field holds
@@ -639,6 +646,17 @@ def lift(
         inner = solver
     if isinstance(inner, _ChartSwitching):
         inner = inner.solver
+    if (
+        isinstance(adjoint, diffrax.ForwardMode)
+        and isinstance(inner, diffrax.AbstractRungeKutta)
+        and inner.scan_kind is None
+    ):
+        # What `diffrax.ForwardMode` does itself for a bare Runge-Kutta solver (its
+        # stages must be a plain `lax` scan to be forward-differentiable); it cannot
+        # see through the chart-switching wrapper.
+        inner = eqx.tree_at(
+            lambda s: s.scan_kind, inner, "lax", is_leaf=lambda x: x is None
+        )
     wrapped = _ChartSwitching(inner)
     jump_ts = curve.jump_ts
     if stepsize_controller is None:

@@ -394,7 +394,11 @@ def test_pose_check_needs_a_finite_trajectory():
         jax.block_until_ready(jr.pose_check(BALL_PLANE, traj).slip)
     short = types.SimpleNamespace(**{k: v[:2] for k, v in vars(traj).items()})
     with pytest.raises(ValueError, match=r"at least 3 samples .* got \(2,\)"):
+        jr.pose_check(BALL_PLANE, short, order=2)
+    with pytest.raises(ValueError, match=r"at least 5 samples .* order 4.* got \(2,\)"):
         jr.pose_check(BALL_PLANE, short)
+    with pytest.raises(ValueError, match="`order` must be 2 or 4"):
+        jr.pose_check(BALL_PLANE, traj, order=3)
     with pytest.raises(TypeError, match="`trajectory` must be a jr.Trajectory"):
         jr.pose_check(BALL_PLANE, 3)
     with pytest.raises(TypeError, match="`pair` must be a jr.ContactPair"):

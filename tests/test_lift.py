@@ -469,6 +469,33 @@ def test_gradients_match_finite_differences():
     np.testing.assert_allclose(float(grads[2]), float(fd), rtol=1e-5, atol=1e-7)
 
 
+def test_forward_mode_jacobian_matches_reverse_and_finite_differences():
+    """`adjoint=diffrax.ForwardMode()` makes `jax.jacfwd` work through the chart-
+    switching solver; it equals reverse mode and central differences (ball on a
+    ball, a polyline on obj2)."""
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    p0 = jnp.array([0.2, -0.1, 0.1, 0.2, 0.4])
+    W = jnp.asarray(np.random.default_rng(6).normal(size=(5,)))
+
+    def end(x, adjoint):
+        v = jnp.concatenate([p0[2:4][None], x.reshape(2, 2)], axis=0)
+        traj = jr.lift(
+            pair, p0, curves.Polyline(v), n_save=2, adjoint=adjoint, **TIGHT
+        )
+        return traj.final_state * W
+
+    x0 = jnp.array([0.5, 0.6, 0.9, -0.3])
+    fwd = jax.jit(jax.jacfwd(lambda x: end(x, diffrax.ForwardMode())))(x0)
+    rev = jax.jit(jax.jacrev(lambda x: end(x, None)))(x0)
+    f = jax.jit(lambda x: end(x, None))
+    eps = 1e-6
+    fd = jnp.stack(
+        [(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in jnp.eye(4)], axis=1
+    )
+    np.testing.assert_allclose(np.asarray(fwd), np.asarray(rev), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(fwd), np.asarray(fd), rtol=1e-5, atol=1e-7)
+
+
 # ------------------------------------------------------------------ lift_many
 
 

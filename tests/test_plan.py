@@ -108,6 +108,24 @@ def test_pose_check_detects_slip():
     assert float(chk.max_slip) > 0.1
 
 
+def test_pose_check_converges_at_its_order():
+    """The check's own discretisation error on an exact rolling trajectory falls as
+    dt^2 (three-point) and dt^4 (five-point stencils): halving dt divides it by ~4
+    and ~16. A smooth loop (no corners), lifted tightly at 201 and 401 samples."""
+    loop = jr.curves.FourierLoop(
+        jnp.zeros(2), jnp.array([[0.8, 0.1]]), jnp.array([[0.0, 0.6]])
+    )
+    ratios = {}
+    for order in (2, 4):
+        errs = []
+        for n in (201, 401):
+            tr = LIFT(BALL, jnp.zeros(5), loop, n_save=n, rtol=1e-13, atol=1e-13)
+            errs.append(float(jr.pose_check(BALL, tr, order=order).max_slip))
+        ratios[order] = errs[0] / errs[1]
+    assert 3.5 < ratios[2] < 4.5, ratios
+    assert 12.0 < ratios[4] < 20.0, ratios
+
+
 def test_single_plan_matches_batched(ball_batch):
     p0s, pfs, plans = ball_batch
     one = jr.plan(BALL, p0s[3], pfs[3])

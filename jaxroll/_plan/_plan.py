@@ -289,6 +289,13 @@ def _search_rounds(pair, p0, pf, make_candidates, free, opts, rounds, n_iter):
 def _equivalent_ball_candidates(pair, p0, pf, radii):
     """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
     to each ball through the direction of obj1's outward normal."""
+    return _equivalent_ball_jit(pair, p0, pf, radii)
+
+
+@eqx.filter_jit
+def _equivalent_ball_jit(pair, p0, pf, radii):
+    # Module-level and jitted on its arguments, so that it compiles once per pair
+    # structure (a closure jitted inside each plan would recompile every time).
     obj1 = pair.obj1
 
     def candidate(radius):
@@ -307,15 +314,16 @@ def _equivalent_ball_candidates(pair, p0, pf, radii):
         v, _ = ball_plan_polylines(ball, on_ball(p0), on_ball(pf))
         return v
 
-    return jax.jit(jax.vmap(candidate))(radii)
+    return jax.vmap(candidate)(radii)
 
 
 def _flat_plan(pair, p0, pf, opts, seed, restarts):
     """Convex obj1 on the plane: Algorithm 4.1's three steps. Step 1 is the straight
     plane segment; Steps 2 and 3 (bracket loops and holonomy loop, closed in the
     plane) start from the ball's exact plan for spheres with radii around obj1's
-    radii of curvature and are refined together, `restarts` candidates per vmapped
-    call, by Levenberg-Marquardt through `jr.lift` over their vertices."""
+    radii of curvature (the middle radius alone first, then `restarts` per vmapped
+    call) and are refined together by Levenberg-Marquardt through `jr.lift` over
+    their vertices."""
     obj1 = pair.obj1
     dtype = p0.coords.dtype
     k0 = local_geometry(obj1, p0.u1, p0.chart1).mean_curvature
@@ -324,7 +332,12 @@ def _flat_plan(pair, p0, pf, opts, seed, restarts):
     rng = np.random.default_rng(seed)
 
     def make(k):
+        # Round 0 refines the middle radius alone: it usually converges, and a lone
+        # candidate is ~4x cheaper than a vmapped batch (whose Levenberg-Marquardt
+        # loop runs until its slowest member stops).
         if k == 0:
+            scales = np.ones(1)
+        elif k == 1:
             scales = np.exp(np.linspace(-0.3, 0.3, restarts))
         else:
             scales = np.exp(rng.normal(0.0, 0.4, restarts))
@@ -334,7 +347,7 @@ def _flat_plan(pair, p0, pf, opts, seed, restarts):
 
     n = 22
     free = np.arange(2, n - 1)
-    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=4, n_iter=40)
+    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=5, n_iter=40)
     return _trajectory_plan(pair, p0, pf, v, opts)
 
 
@@ -372,8 +385,9 @@ def _trajectory_plan(pair, p0, pf, v, opts, roles=None):
 def _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices):
     """Shooting for any pair: polylines in obj2's chart (p0's) from u2^0 to u2^f (so
     u2 ends exactly at the target) with `n_vertices` free interior vertices, started
-    from random perturbations of the straight segment, `restarts` per vmapped call,
-    refined by Levenberg-Marquardt through `jr.lift`; rounds until one converges."""
+    from random perturbations of the straight segment (one alone first, then
+    `restarts` per vmapped call), refined by Levenberg-Marquardt through `jr.lift`;
+    rounds until one converges."""
     dtype = p0.coords.dtype
     chart2 = int(p0.chart2)
     a = p0.u2
@@ -389,14 +403,17 @@ def _shooting_plan(pair, p0, pf, opts, seed, restarts, n_vertices):
     lo_a, hi_a = jnp.asarray(lo, dtype) + 0.05, jnp.asarray(hi, dtype) - 0.05
 
     def make(r):
+        # Round 0: one candidate alone (cheaper than a batch, see `_flat_plan`);
+        # then batches of `restarts`.
         key = jax.random.fold_in(jax.random.PRNGKey(seed), r)
-        noise = span * jax.random.normal(key, (restarts, k + 2, 2), dtype)
+        size = 1 if r == 0 else restarts
+        noise = span * jax.random.normal(key, (size, k + 2, 2), dtype)
         noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
         cands = jnp.clip(straight[None] + noise, lo_a[None, None], hi_a[None, None])
         return cands.at[:, 0].set(a).at[:, -1].set(b)
 
     free = np.arange(1, k + 1)
-    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=6, n_iter=60)
+    v, _ = _search_rounds(pair, p0, pf, make, free, opts, rounds=7, n_iter=60)
     return _trajectory_plan(pair, p0, pf, v, opts, roles=[("shooting", v)])
 
 
@@ -440,7 +457,9 @@ def plan(
     - `p0`, `pf`: configurations (`jr.Config`, or length-5 arrays meaning charts
       (0, 0)).
     - `seed`: seed of the random restarts (plans are deterministic for a seed).
-    - `restarts`: candidates refined in parallel per round (non-ball planners).
+    - `restarts`: candidates refined in parallel per round (non-ball planners; the
+      first round refines a single candidate, which usually converges, and the
+      batched rounds run only if it does not).
     - `n_vertices`: free vertices of the shooting polylines (any-pair planner).
     - `rtol`, `atol`: lift tolerances; `tol`: accepted final error (default 1e-9 in
       float64, 1e-3 in float32); `n_save`: trajectory samples (default 801);
