@@ -13,6 +13,7 @@ Three planners, chosen from the pair:
 
 from typing import Any
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -205,7 +206,9 @@ def _pose_residual(pair, p, pf_point, pf_rot):
     return jnp.concatenate([c1 - pf_point, w])
 
 
-def _refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter):
+def _refine_polyline(
+    pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter, forward=False
+):
     """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
     polyline on obj2, through `jr.lift`, so that the lift ends at `pf`. Returns the
     refined vertices and the final residual norm."""
@@ -224,6 +227,7 @@ def _refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_i
             atol=atol,
             n_save=2,
             max_steps=max_steps,
+            adjoint=diffrax.ForwardMode() if forward else None,
             throw=False,
         )
         r = _pose_residual(pair, traj.final, pf_point, pf_rot)
@@ -235,12 +239,17 @@ def _refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_i
         residual,
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
-        options=dict(jac="bwd"),
+        # Forward-mode Jacobians when there are fewer parameters than residuals
+        # (shooting), reverse mode otherwise (the flat planner's 38 parameters).
+        options=dict(jac="fwd" if forward else "bwd"),
         max_steps=n_iter,
         throw=False,
     )
     v = vertices.at[free].set(sol.value.reshape(-1, 2))
     return v, safe_norm(residual(sol.value, None))
+
+
+_REFINE_MAX_STEPS = 1024
 
 
 def _refine_batch(opts, free, n_iter):
@@ -255,14 +264,26 @@ def _refine_batch(opts, free, n_iter):
         ref_opts = dict(
             rtol=opts["rtol"] * 100,
             atol=opts["atol"] * 100,
-            max_steps=opts["max_steps"],
+            # A candidate polyline needs tens of steps per segment; one that needs
+            # thousands (grazing a chart's pole) is a bad candidate, and letting it
+            # run to the final lift's budget made some plans take minutes.
+            max_steps=min(opts["max_steps"], _REFINE_MAX_STEPS),
         )
+
+        forward = 2 * len(free) <= 12
 
         @eqx.filter_jit
         def fn(pair, p0, pf, cands):
             return jax.vmap(
                 lambda v: _refine_polyline(
-                    pair, p0, pf, v, jnp.asarray(free), n_iter=n_iter, **ref_opts
+                    pair,
+                    p0,
+                    pf,
+                    v,
+                    jnp.asarray(free),
+                    n_iter=n_iter,
+                    forward=forward,
+                    **ref_opts,
                 )
             )(cands)
 
