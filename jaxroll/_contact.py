@@ -16,7 +16,7 @@ from jaxtyping import Array, ArrayLike, Int
 
 from ._custom_types import Pose, State
 from ._geometry import Geometry, geometry_status, local_geometry, parameters_finite
-from ._misc import as_float, det2, eps, inv2, j2, q_psi, rot_psi, safe_norm
+from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
 
 
@@ -262,11 +262,14 @@ class ContactPair(eqx.Module):
             return self._checked(p, out) if check else out
         g1, g2 = self.geometries(p)
         R = rot_psi(p.psi)
-        A = inv2(g1.curvature + R @ g2.curvature @ R)
-        AJ = A @ j2(A.dtype)
-        top = inv2(g1.metric) @ AJ
-        mid = inv2(g2.metric) @ R @ AJ
-        last = g1.torsion @ AJ + g2.torsion @ (R @ AJ)
+        # 2x2 products unrolled (`mm`): under vmap they fuse with their neighbours
+        # instead of becoming batched `dot`s (a third faster Lie-bracket frames).
+        A = inv2(g1.curvature + mm(mm(R, g2.curvature), R))
+        AJ = jnp.stack([A[:, 1], -A[:, 0]], axis=1)  # A @ J, J = [[0, -1], [1, 0]]
+        RAJ = mm(R, AJ)
+        top = mm(inv2(g1.metric), AJ)
+        mid = mm(inv2(g2.metric), RAJ)
+        last = mm(g1.torsion[None], AJ)[0] + mm(g2.torsion[None], RAJ)[0]
         out = jnp.concatenate([top, mid, last[None]], axis=0)
         return self._checked(p, out) if check else out
 

@@ -46,15 +46,15 @@ class LieBracket(eqx.Module):
 
     def __call__(self, p: Array, *args: Any) -> Array:
         p = as_float(p)
-        # One linearisation of each field: each primal is evaluated once.
-        x, dX = jax.linearize(lambda q: self.X(q, *args), p)
-        y, dY = jax.linearize(lambda q: self.Y(q, *args), p)
+        X = lambda q: self.X(q, *args)
+        Y = lambda q: self.Y(q, *args)
+        x, y = X(p), Y(p)
         if x.shape != p.shape or y.shape != p.shape:
             raise ValueError(
                 "lie_bracket: both vector fields must return a tangent vector of the "
                 f"point's shape {p.shape}, got {x.shape} and {y.shape}."
             )
-        return dY(x) - dX(y)
+        return jax.jvp(Y, (p,), (x,))[1] - jax.jvp(X, (p,), (y,))[1]
 
 
 def lie_bracket(X: Callable, Y: Callable) -> LieBracket:

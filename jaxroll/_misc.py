@@ -44,9 +44,14 @@ def inv2(a: Array) -> Array:
     return adj / jnp.where(det == 0, 1.0, det)
 
 
-def dot3(a: Array, b: Array) -> Array:
-    """`a . b` of two 3-vectors, unrolled (fusible under vmap, see `mm`)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+def mm(a: Array, b: Array) -> Array:
+    """`a @ b` for small static shapes `(m, k) @ (k, n)`, unrolled into elementwise
+    products and sums, which XLA fuses with their neighbours under `vmap` (a batched
+    `dot` of 2x2 blocks is a kernel of its own)."""
+    out = a[:, 0:1] * b[0:1, :]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k : k + 1] * b[k : k + 1, :]
+    return out
 
 
 def det2(a: Array) -> Array:

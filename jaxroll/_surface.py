@@ -22,7 +22,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
 from ._custom_types import ChartIndex, Coords, Point
-from ._misc import as_float, dot3, safe_norm
+from ._misc import as_float, safe_norm
 
 _INF = math.inf
 
@@ -322,24 +322,22 @@ def _sphere_jet(q, i, a, b, c):
 
 def _sphere_geometry(q, i, r):
     """Closed-form geometry of a sphere's chart `i` (MATH.md section 1): the outward
-    normal is `f / r`, `x = f_u / r`, `K = I / r`, `M = [[r, 0], [0, y.f_v]]`
-    (`y.f_v = r cos u` in chart 0, `-r cos u` in chart 1) and
-    `T = (0, y.f_uv / (r M_vv))`."""
-    f, jac, hess = _sphere_jet(q, i, r, r, r)
-    fu, fv, fuv = jac[:, 0], jac[:, 1], hess[:, 0, 1]
+    normal is `f / r`, `x = f_u / r`, `y = n x x`, `K = I / r`,
+    `M = diag(r, +-r cos u)` (+ in chart 0; - in chart 1, whose normal is flipped
+    outward) and `T = (0, -tan(u) / r)` in both charts."""
+    f, jac, _ = _sphere_jet(q, i, r, r, r)
+    cu, su = jnp.cos(q[0]), jnp.sin(q[0])
     n = f / r
-    x = fu / r
+    x = jac[:, 0] / r
     y = jnp.cross(n, x)
-    mvv = dot3(y, fv)
-    zero = jnp.zeros_like(r)
-    metric = jnp.stack([jnp.stack([r, zero]), jnp.stack([zero, mvv])])
-    eye = jnp.eye(2, dtype=q.dtype)
-    curvature = eye / r
-    mvv_safe = jnp.where(mvv == 0, 1.0, mvv)
-    torsion = jnp.stack([zero, dot3(y, fuv) / (r * mvv_safe)])
-    normal_scale = jnp.abs(jnp.cos(q[0]))
+    zero = jnp.zeros_like(cu)
+    sign = 1.0 if i == 0 else -1.0
+    metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
+    curvature = jnp.eye(2, dtype=q.dtype) / r
+    cu_safe = jnp.where(cu == 0, 1.0, cu)
+    torsion = jnp.stack([zero, -su / (r * cu_safe)])
     frame = jnp.stack([x, y, n], axis=1)
-    return f, frame, metric, curvature, torsion, jac, normal_scale
+    return f, frame, metric, curvature, torsion, jac, jnp.abs(cu)
 
 
 def _sphere_inverse(point, i, a, b, c):
