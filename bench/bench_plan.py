@@ -155,7 +155,9 @@ def main(argv=None):
         ).strip()
     except (OSError, subprocess.CalledProcessError):
         pass
-    print(f"{'pair':34s} {'plans/s':>10s} {'median s/plan':>14s} {'success':>8s} {'max err':>10s}")
+    print(
+        f"{'pair':34s} {'plans/s':>10s} {'median s/plan':>14s} {'success':>8s} {'max err':>10s}"
+    )
     for r in out["results"]:
         rate = r.get("batched_plans_per_s", r["single_plans_per_s"])
         print(

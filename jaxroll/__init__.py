@@ -5,6 +5,7 @@ Importing jaxroll never changes JAX's global configuration. For float64 run
 environment variable `JAX_ENABLE_X64=1`).
 """
 
+from . import curves as curves, viz as viz
 from ._checks import PoseCheck as PoseCheck, pose_check as pose_check
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
 from ._geometry import Geometry as Geometry, geometry as geometry
@@ -46,7 +47,5 @@ from ._surface import (
     Sphere as Sphere,
     Torus as Torus,
 )
-
-from . import curves as curves, viz as viz
 
 __version__ = "0.1.0"

@@ -44,8 +44,7 @@ class Config(eqx.Module):
             dtype = charts.dtype
         if not jnp.issubdtype(dtype, jnp.integer):
             raise TypeError(
-                f"Config: `charts` must be integer chart indices, got dtype "
-                f"{dtype}."
+                f"Config: `charts` must be integer chart indices, got dtype {dtype}."
             )
         if isinstance(charts, jax.core.Tracer):
             self.charts = charts.astype(jnp.int32)

@@ -1,6 +1,5 @@
 """Small numerical helpers shared by several modules."""
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 

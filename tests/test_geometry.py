@@ -380,11 +380,13 @@ def test_explicit_jets_and_closed_forms_match_autodiff(index):
     qs = random_q(8, seed=20 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5))
     for chart in range(num_charts):
         for q in jnp.asarray(qs):
-            ref = autodiff_jet(lambda q: surface._embed(q, chart), q)
+            ref = autodiff_jet(lambda q, c=chart: surface._embed(q, c), q)
             for a, b in zip(surface._jet(q, chart), ref, strict=True):
                 close(a, b)
             sign = surface.orientation_sign(chart, dtype=q.dtype)
             generic = forms_from_jet(*ref, sign)
             fast = _static_geometry(surface, q, chart)
-            for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(generic), strict=True):
+            for a, b in zip(
+                jax.tree.leaves(fast), jax.tree.leaves(generic), strict=True
+            ):
                 close(a, b)

@@ -479,9 +479,7 @@ def test_forward_mode_jacobian_matches_reverse_and_finite_differences():
 
     def end(x, adjoint):
         v = jnp.concatenate([p0[2:4][None], x.reshape(2, 2)], axis=0)
-        traj = jr.lift(
-            pair, p0, curves.Polyline(v), n_save=2, adjoint=adjoint, **TIGHT
-        )
+        traj = jr.lift(pair, p0, curves.Polyline(v), n_save=2, adjoint=adjoint, **TIGHT)
         return traj.final_state * W
 
     x0 = jnp.array([0.5, 0.6, 0.9, -0.3])
