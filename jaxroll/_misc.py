@@ -53,6 +53,17 @@ def mm(a: Array, b: Array) -> Array:
     return out
 
 
+def rotation_residual(R: Array, R_target: Array) -> Array:
+    """Smooth residual (4,) of a rotation against a target: with `D = R R_target^T`,
+    half its skew part (`sin(angle) * axis`) and `(tr D - 3) / 2` (`cos(angle) - 1`).
+    Zero exactly when `R = R_target` (the skew part alone also vanishes at angle pi);
+    its squared norm is `2 (1 - cos(angle))`."""
+    D = R @ R_target.T
+    return 0.5 * jnp.stack(
+        [D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1], jnp.trace(D) - 3]
+    )
+
+
 def det2(a: Array) -> Array:
     return a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
 

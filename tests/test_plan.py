@@ -258,6 +258,18 @@ def test_design_loop_holonomy():
 
 
 @pytest.mark.slow
+def test_design_loop_reaches_a_target_with_u2_fixed():
+    """`target=` mode: one closed plane loop that moves u1 and psi to the target's;
+    checked by re-lifting the designed loop tightly (chart-free error and end pose)."""
+    pf = jnp.array([0.3, -0.2, 0.0, 0.0, 0.4])
+    d = jr.design_loop(BALL, jnp.zeros(5), target=pf, steps=60, restarts=4)
+    assert d.result == jr.RESULTS.successful
+    tr = LIFT(BALL, jnp.zeros(5), d.curve, rtol=1e-12, atol=1e-12)
+    assert float(jr.config_error(BALL, tr.final, pf)) < 1e-7
+    assert np.abs(np.asarray(tr.poses[-1] - BALL.pose(pf))).max() < 1e-7
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "pair",
     [
@@ -306,3 +318,20 @@ def test_equal_balls_on_leaf_is_reached():
     assert np.abs(res.trajectory.poses[-1] - EQUAL.pose(pf)).max() < 1e-7
     chk = jr.pose_check(EQUAL, res.trajectory, res.corner_ts)
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
+
+
+def test_rotation_residual_is_zero_only_at_the_target():
+    """The planners' rotation residual: zero at the target, squared norm
+    2 (1 - cos angle) for rotations by any angle about any axis (pi included, where
+    the skew part alone would vanish), against scipy's rotations."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxroll._misc import rotation_residual
+
+    rng = np.random.default_rng(3)
+    target = Rotation.random(random_state=4).as_matrix()
+    for angle in (0.0, 1e-3, 0.7, 2.5, np.pi):
+        axis = rng.normal(size=3)
+        rel = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
+        r = np.asarray(rotation_residual(jnp.asarray(rel @ target), jnp.asarray(target)))
+        np.testing.assert_allclose(np.sum(r**2), 2 * (1 - np.cos(angle)), atol=1e-14)

@@ -24,7 +24,7 @@ import optax
 from jaxtyping import Array
 
 from .._contact import Config, ContactPair, as_config
-from .._misc import wrap_angle
+from .._misc import rotation_residual, wrap_angle
 from .._results import RESULTS
 from ._types import config_error
 
@@ -165,17 +165,8 @@ def design_loop(
         end = tr.final
         _, c1, _, _ = pair.contact_frames(end)
         if target is not None:
-            R = pair.pose(end, check=False)[:3, :3]
-            D = R @ rot_f.T
-            rot = jnp.stack(
-                [
-                    D[2, 1] - D[1, 2],
-                    D[0, 2] - D[2, 0],
-                    D[1, 0] - D[0, 1],
-                    jnp.trace(D) - 3,
-                ]
-            )
-            penalty = jnp.sum((c1 - c1_f) ** 2) + 0.25 * jnp.sum(rot**2)
+            rot = rotation_residual(pair.pose(end, check=False)[:3, :3], rot_f)
+            penalty = jnp.sum((c1 - c1_f) ** 2) + jnp.sum(rot**2)
         else:
             hol = _holonomy_of(pair, p0, end)
             penalty = jnp.sum((c1 - c1_0) ** 2) + wrap_angle(hol - delta) ** 2
@@ -188,16 +179,7 @@ def design_loop(
         end = tr.final
         _, c1, _, _ = pair.contact_frames(end)
         if target is not None:
-            R = pair.pose(end, check=False)[:3, :3]
-            D = R @ rot_f.T
-            rot = 0.5 * jnp.stack(
-                [
-                    D[2, 1] - D[1, 2],
-                    D[0, 2] - D[2, 0],
-                    D[1, 0] - D[0, 1],
-                    jnp.trace(D) - 3,
-                ]
-            )
+            rot = rotation_residual(pair.pose(end, check=False)[:3, :3], rot_f)
             r = jnp.concatenate([c1 - c1_f, rot])
         else:
             hol = _holonomy_of(pair, p0, end)

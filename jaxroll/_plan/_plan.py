@@ -23,7 +23,7 @@ from jaxtyping import Array
 
 from .._contact import Config, ContactPair, as_config
 from .._geometry import local_geometry
-from .._misc import safe_norm
+from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
 from .._surface import Plane, Sphere
 from ._ball_plan import ball_plan_polylines, split_vertices
@@ -197,12 +197,8 @@ def _pose_residual(pair, p, pf_point, pf_rot):
     obj1's body frame), the skew part of the relative rotation `D = R R_f^T` and
     `(tr D - 3) / 2`. Zero exactly at the target (the skew part alone would also
     vanish at rotations by pi)."""
-    F1, c1, F2, c2 = pair.contact_frames(p)
-    R = pair.pose(p, check=False)[:3, :3]
-    D = R @ pf_rot.T
-    w = 0.5 * jnp.stack(
-        [D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1], jnp.trace(D) - 3]
-    )
+    _, c1, _, _ = pair.contact_frames(p)
+    w = rotation_residual(pair.pose(p, check=False)[:3, :3], pf_rot)
     return jnp.concatenate([c1 - pf_point, w])
 
 
