@@ -333,5 +333,7 @@ def test_rotation_residual_is_zero_only_at_the_target():
     for angle in (0.0, 1e-3, 0.7, 2.5, np.pi):
         axis = rng.normal(size=3)
         rel = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
-        r = np.asarray(rotation_residual(jnp.asarray(rel @ target), jnp.asarray(target)))
+        r = np.asarray(
+            rotation_residual(jnp.asarray(rel @ target), jnp.asarray(target))
+        )
         np.testing.assert_allclose(np.sum(r**2), 2 * (1 - np.cos(angle)), atol=1e-14)
