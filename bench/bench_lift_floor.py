@@ -32,15 +32,12 @@ import diffrax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_lift import (  # noqa: E402
-    PAIR,
     RESULTS_DIR,
     V,
-    jaxroll_curves,
+    jaxroll_run,
     machine_info,
     make_polygons,  # noqa: E402
 )
-
-import jaxroll as jr  # noqa: E402
 
 CHUNK, TOL = 256, 1e-8
 
@@ -83,20 +80,19 @@ def bare_diffrax(verts, B):
     return lambda: jax.block_until_ready(run(verts))
 
 
-def jaxroll_run(curves):
+def jaxroll_route(data):
+    """bench_lift's jaxroll route (`jr.lift_many`) at this benchmark's settings."""
+
     def run():
-        traj = jr.lift_many(
-            PAIR,
-            jnp.zeros(5),
-            curves,
-            n_save=2,
-            throw=False,
+        _, steps, _ = jaxroll_run(
+            "polygons",
+            data,
             rtol=TOL,
             atol=TOL,
             solver=diffrax.Dopri8(),
             chunk_size=CHUNK,
         )
-        return jax.block_until_ready((traj.final_state, traj.num_steps))
+        return None, steps
 
     return run
 
@@ -121,10 +117,9 @@ def main():
     B = 512 if args.quick else 4096
     repeats = 1 if args.quick else args.repeats
     data = make_polygons(B, 0)
-    curves = jax.block_until_ready(jaxroll_curves("polygons", data))
     routes = {}
     for name, fn in (
-        ("jaxroll", jaxroll_run(curves)),
+        ("jaxroll", jaxroll_route(data)),
         ("bare_diffrax", bare_diffrax(jnp.asarray(data), B)),
     ):
         first, med, ts, out = timed(fn, repeats)

@@ -124,9 +124,8 @@ def forms_from_jet(val, jac, hess, sign) -> Geometry:
 
 
 def _static_geometry(surface: AbstractSurface, q: Coords, i: int) -> Geometry:
-    closed = surface._closed_form_geometry(q, i)
-    if closed is not None:
-        return Geometry(*closed)
+    if surface._has_closed_form_geometry:
+        return Geometry(*surface._closed_form_geometry(q, i))
     val, jac, hess = surface._jet(q, i)
     return forms_from_jet(val, jac, hess, surface.orientation_sign(i, dtype=q.dtype))
 
@@ -143,7 +142,7 @@ def local_geometry(surface: AbstractSurface, q: Coords, chart: ChartIndex = 0):
         return _static_geometry(surface, q, int(chart))
     if surface.num_charts == 1:
         return _static_geometry(surface, q, 0)
-    if surface._closed_form_geometry(q, 0) is not None:
+    if surface._has_closed_form_geometry:
         branches = [
             lambda q, i=i: _static_geometry(surface, q, i)
             for i in range(surface.num_charts)

@@ -147,11 +147,16 @@ class AbstractSurface(eqx.Module):
         """
         return autodiff_jet(lambda q: self._embed(q, i), q)
 
-    def _closed_form_geometry(self, q: Coords, i: int) -> tuple | None:
-        """Optional closed form of the whole local geometry of chart `i`: a tuple
-        `(point, frame, metric, curvature, torsion, jacobian, normal_scale)` as in
-        `jr.Geometry`, or None (the default) to derive it from `_jet`."""
-        return None
+    @property
+    def _has_closed_form_geometry(self) -> bool:
+        """Whether `_closed_form_geometry` is implemented (static)."""
+        return False
+
+    def _closed_form_geometry(self, q: Coords, i: int) -> tuple:
+        """Closed form of the whole local geometry of chart `i` (only called when
+        `_has_closed_form_geometry`): a tuple `(point, frame, metric, curvature,
+        torsion, jacobian, normal_scale)` as in `jr.Geometry`."""
+        raise NotImplementedError
 
     # ---------------------------------------------------------------- public API
 
@@ -386,6 +391,10 @@ class Sphere(AbstractSurface):
         r = self.radius.astype(q.dtype)
         return _sphere_jet(q, i, r, r, r)
 
+    @property
+    def _has_closed_form_geometry(self) -> bool:
+        return True
+
     def _closed_form_geometry(self, q, i):
         return _sphere_geometry(q, i, self.radius.astype(q.dtype))
 
@@ -456,6 +465,10 @@ class Plane(AbstractSurface):
     def _jet(self, q, i):
         eye = jnp.eye(3, 2, dtype=q.dtype)
         return self._embed(q, i), eye, jnp.zeros((3, 2, 2), q.dtype)
+
+    @property
+    def _has_closed_form_geometry(self) -> bool:
+        return True
 
     def _closed_form_geometry(self, q, i):
         dtype = q.dtype
@@ -739,6 +752,10 @@ class Atlas(AbstractSurface):
 
     def _jet(self, q, i):
         return self.charts[i]._jet(q, 0)
+
+    @property
+    def _has_closed_form_geometry(self) -> bool:
+        return all(c._has_closed_form_geometry for c in self.charts)
 
     def _closed_form_geometry(self, q, i):
         return self.charts[i]._closed_form_geometry(q, 0)

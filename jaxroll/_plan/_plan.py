@@ -235,8 +235,9 @@ def _refine_polyline(
         residual,
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
-        # Forward-mode Jacobians when there are fewer parameters than residuals
-        # (shooting), reverse mode otherwise (the flat planner's 38 parameters).
+        # Forward-mode Jacobians for few parameters (shooting's 8, against 7
+        # residuals: a little cheaper than 7 reverse passes through the lift and
+        # no checkpointing), reverse mode for the flat planner's 38.
         options=dict(jac="fwd" if forward else "bwd"),
         max_steps=n_iter,
         throw=False,
@@ -303,16 +304,11 @@ def _search_rounds(pair, p0, pf, make_candidates, free, opts, rounds, n_iter):
     return best_v, best_r
 
 
+@eqx.filter_jit
 def _equivalent_ball_candidates(pair, p0, pf, radii):
     """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
-    to each ball through the direction of obj1's outward normal."""
-    return _equivalent_ball_jit(pair, p0, pf, radii)
-
-
-@eqx.filter_jit
-def _equivalent_ball_jit(pair, p0, pf, radii):
-    # Module-level and jitted on its arguments, so that it compiles once per pair
-    # structure (a closure jitted inside each plan would recompile every time).
+    to each ball through the direction of obj1's outward normal. Module-level and
+    jitted on its arguments, so it compiles once per pair structure."""
     obj1 = pair.obj1
 
     def candidate(radius):
