@@ -31,7 +31,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
 from ._geometry import local_geometry, singular_tolerance
-from ._misc import as_float, inv2, j2, q_psi, rot_psi, safe_norm
+from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._results import RESULTS
 from ._surface import AbstractSurface, Plane, Sphere
 
@@ -151,6 +151,11 @@ def rechart(pair: ContactPair, p, charts: ArrayLike) -> Config:
 # ----------------------------------------------------------------- the problem
 
 
+def _mv(a: Array, x: Array) -> Array:
+    """`a @ x` for a (2, 2) matrix and a (2,) vector, unrolled (`jaxroll._misc.mm`)."""
+    return mm(a, x[:, None])[:, 0]
+
+
 def _bounded(surface: AbstractSurface) -> bool:
     """Whether some chart of the atlas has a finite domain bound (static)."""
     for i in range(surface.num_charts):
@@ -210,15 +215,18 @@ class _Problem(eqx.Module):
         q_c, dq_c = self.curve_velocity(t, d_c)
         Mc, Tc = metric_torsion(self.surf_c, q_c, d_c)
         Mo, To = metric_torsion(self.surf_o, q_o, d_o)
-        w = Mc @ dq_c
-        Rw = rot_psi(psi) @ w
-        dq_o = inv2(Mo) @ Rw
-        dpsi = jnp.dot(Tc, w) + jnp.dot(To, Rw)
+        # 2x2 products unrolled (`_mv`): under `vmap` a batched `dot` of 2x2 blocks is
+        # a kernel of its own, and this runs once per Runge-Kutta stage.
+        w = _mv(Mc, dq_c)
+        Rw = _mv(rot_psi(psi), w)
+        dq_o = _mv(inv2(Mo), Rw)
+        dpsi = Tc[0] * w[0] + Tc[1] * w[1] + To[0] * Rw[0] + To[1] * Rw[1]
         return dq_o, dpsi, safe_norm(w), w
 
     def vector_field(self, t, y, args):
-        dq_o, dpsi, ds, _ = self.rates(t, y)
-        return jnp.concatenate([dq_o, dpsi[None], ds[None], jnp.zeros_like(y[4:])])
+        dq_o, dpsi, ds, _ = self.rates(t, _unpack(y))
+        zero = jnp.zeros_like(ds)
+        return (dq_o[0], dq_o[1], dpsi, ds, zero, zero)
 
     @property
     def can_switch(self) -> bool:
@@ -377,6 +385,7 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
             terms, t0, t1, y0, args, solver_state, made_jump
         )
         problem: _Problem = args
+        y1 = _unpack(y1)
         # A step must end inside the domain of the chart it was taken in: near a
         # chart's singular edge (a pole) the error estimate of a large step is not to
         # be trusted. Rejecting it makes the controller shorten the step; the next
@@ -387,8 +396,11 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
             unsafe = unsafe | ~(edges[0] >= 0)
         if problem.surf_c.num_charts > 1:
             unsafe = unsafe | ~(edges[1] >= 0)
-        y_error = jnp.where(unsafe, jnp.inf, y_error)
+        y_error = jax.tree_util.tree_map(
+            lambda e: jnp.where(unsafe, jnp.inf, e), y_error
+        )
         y1, switched, outside = problem.switch(t1, y1, edges)
+        y1 = _pack(y1)
         if problem.can_switch:
             fresh = self.solver.init(terms, t1, t1, y1, args)
             solver_state = jax.tree_util.tree_map(
@@ -398,9 +410,23 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         return y1, y_error, dense_info, solver_state, result
 
 
+def _pack(y) -> tuple:
+    """The ODE state as diffrax sees it: a tuple of six scalars `(u_o, v_o, psi, s,
+    chart_o, chart_c)` rather than one (6,) array. Under `vmap` each leaf's stage
+    buffer is then (batch, stages), which a Runge-Kutta step combines without the
+    transposing copy that a (batch, stages, 6) buffer needs (about half the cost of a
+    vmapped Dopri8 step on small states, `bench/bench_lift.py`)."""
+    return tuple(y[i] for i in range(6))
+
+
+def _unpack(y) -> Array:
+    """Inverse of `_pack`: the (6,) state `(u_o, psi, s, charts)` of `_Problem`."""
+    return jnp.stack(y)
+
+
 def _state_norm(y) -> Array:
     # The chart indices carry no error; control the error of (u_o, psi, s) only.
-    return optx.rms_norm(y[:4])
+    return optx.rms_norm(jnp.stack(y[:4]))
 
 
 # --------------------------------------------------------------------- results
@@ -683,7 +709,7 @@ def lift(
         t0=t0,
         t1=t1,
         dt0=dt0 if dt0 is not None or not adaptive else 1.0 / 64,
-        y0=y0,
+        y0=_pack(y0),
         args=problem,
         saveat=saveat,
         stepsize_controller=controller,
@@ -691,7 +717,7 @@ def lift(
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
         throw=False,
     )
-    ys = sol.ys
+    ys = jnp.stack(sol.ys, axis=-1)
     if ends_only:
         rows = np.concatenate([(ts_concrete == 1.0).astype(np.int64), [1]])
         ys = jax.tree_util.tree_map(lambda x: x[rows], ys)
