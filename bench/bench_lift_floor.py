@@ -8,12 +8,17 @@ with `lax.map`):
   end points, result codes);
 - `bare_diffrax`: the smallest diffrax program for the same job: the closed-form
   ball-plane equations in chart 0 (no chart switching, no outputs but the end
-  state), `ClipStepSizeController` at the polygon's corners, `SaveAt(t1=True)`.
+  state), `ClipStepSizeController` at the polygon's corners, `SaveAt(t1=True)`, with
+  the state a (3,) array as one would usually write it;
+- `bare_diffrax_scalar_leaves`: the same with the state a tuple of three scalars, the
+  layout `jr.lift` uses (under `vmap` a (batch, stages, 3) stage buffer is copied and
+  transposed at every Runge-Kutta stage; (batch, stages) buffers are not).
 
-If the two run at about the same rate, the time goes into diffrax's per-step
-machinery under `vmap` (stage loop, controller, masking of finished lanes), not
-into jaxroll's geometry or chart handling. Each time is the median of `--repeats`
-runs. Writes bench/results/lift_floor.json.
+If jaxroll runs at about the rate of the bare programs, the time goes into
+diffrax's per-step machinery under `vmap` (stage loop, controller, masking of
+finished lanes), not into jaxroll's geometry or chart handling. Each time is the
+median of `--repeats` rounds, the routes interleaved within each round. Writes
+bench/results/lift_floor.json.
 
 Run: `python bench/bench_lift_floor.py [--repeats 5]` (`--quick`: 512 loops, one
 repeat, writes nothing).
@@ -42,7 +47,7 @@ from bench_lift import (  # noqa: E402
 CHUNK, TOL = 256, 1e-8
 
 
-def bare_diffrax(verts, B):
+def bare_diffrax(verts, B, scalar_leaves=False):
     knots = jnp.linspace(0.0, 1.0, V)
 
     def velocity(t, p):
@@ -55,7 +60,8 @@ def bare_diffrax(verts, B):
         du2 = velocity(t, p)
         c, s = jnp.cos(y[2]), jnp.sin(y[2])
         w0, w1 = c * du2[0] - s * du2[1], -s * du2[0] - c * du2[1]
-        return jnp.stack([w0, w1 / jnp.cos(y[0]), -jnp.tan(y[0]) * w1])
+        out = (w0, w1 / jnp.cos(y[0]), -jnp.tan(y[0]) * w1)
+        return out if scalar_leaves else jnp.stack(out)
 
     def one(p):
         controller = diffrax.ClipStepSizeController(
@@ -67,14 +73,15 @@ def bare_diffrax(verts, B):
             0.0,
             1.0,
             1 / 64,
-            jnp.zeros(3),
+            (jnp.zeros(()),) * 3 if scalar_leaves else jnp.zeros(3),
             args=p,
             stepsize_controller=controller,
             saveat=diffrax.SaveAt(t1=True),
             max_steps=4096,
             throw=False,
         )
-        return sol.ys[-1], sol.stats["num_steps"]
+        ys = jnp.stack(sol.ys, axis=-1) if scalar_leaves else sol.ys
+        return ys[-1], sol.stats["num_steps"]
 
     run = jax.jit(lambda P: jax.lax.map(jax.vmap(one), P.reshape(-1, CHUNK, V, 2)))
     return lambda: jax.block_until_ready(run(verts))
@@ -97,16 +104,20 @@ def jaxroll_route(data):
     return run
 
 
-def timed(fn, repeats):
-    t = time.perf_counter()
-    out = fn()
-    first = time.perf_counter() - t
-    ts = []
-    for _ in range(repeats):
+def timed_interleaved(fns, repeats):
+    """First call of each route, then `repeats` rounds that run every route once in
+    turn (so a noisy spell on this shared machine hits all routes alike)."""
+    first, outs, ts = {}, {}, {k: [] for k in fns}
+    for name, fn in fns.items():
         t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return first, float(np.median(ts)), ts, out
+        outs[name] = fn()
+        first[name] = time.perf_counter() - t
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            outs[name] = fn()
+            ts[name].append(time.perf_counter() - t)
+    return first, ts, outs
 
 
 def main():
@@ -117,25 +128,32 @@ def main():
     B = 512 if args.quick else 4096
     repeats = 1 if args.quick else args.repeats
     data = make_polygons(B, 0)
+    fns = {
+        "jaxroll": jaxroll_route(data),
+        "bare_diffrax": bare_diffrax(jnp.asarray(data), B),
+        "bare_diffrax_scalar_leaves": bare_diffrax(
+            jnp.asarray(data), B, scalar_leaves=True
+        ),
+    }
+    first, times, outs = timed_interleaved(fns, repeats)
     routes = {}
-    for name, fn in (
-        ("jaxroll", jaxroll_route(data)),
-        ("bare_diffrax", bare_diffrax(jnp.asarray(data), B)),
-    ):
-        first, med, ts, out = timed(fn, repeats)
-        steps = np.asarray(out[1])
+    for name in fns:
+        med = float(np.median(times[name]))
+        steps = np.asarray(outs[name][1])
         routes[name] = {
-            "first_call_s": first,
+            "first_call_s": first[name],
             "median_s": med,
-            "times_s": ts,
+            "times_s": times[name],
             "loops_per_s": B / med,
             "steps_mean": float(steps.mean()),
             "steps_max": int(steps.max()),
         }
-        print(f"{name:13s} {B / med:8.0f} loops/s  steps mean {steps.mean():.1f}")
+        print(f"{name:27s} {B / med:8.0f} loops/s  steps mean {steps.mean():.1f}")
     routes["ratio"] = {
         "jaxroll_over_bare": routes["jaxroll"]["loops_per_s"]
-        / routes["bare_diffrax"]["loops_per_s"]
+        / routes["bare_diffrax"]["loops_per_s"],
+        "jaxroll_over_bare_scalar_leaves": routes["jaxroll"]["loops_per_s"]
+        / routes["bare_diffrax_scalar_leaves"]["loops_per_s"],
     }
     out = {
         "machine": machine_info(),
@@ -151,7 +169,11 @@ def main():
     path = os.path.join(RESULTS_DIR, "lift_floor.json")
     with open(path, "w") as f:
         json.dump(out, f, indent=2)
-    print(f"wrote {path}; jaxroll / bare = {routes['ratio']['jaxroll_over_bare']:.2f}")
+    r = routes["ratio"]
+    print(
+        f"wrote {path}; jaxroll / bare = {r['jaxroll_over_bare']:.2f}, "
+        f"jaxroll / bare with scalar leaves = {r['jaxroll_over_bare_scalar_leaves']:.2f}"
+    )
 
 
 if __name__ == "__main__":
