@@ -21,6 +21,12 @@ Fourier loops, jaxroll at rtol = atol = 1e-13 cross-checked against scipy DOP853
 1e-13 on a sample. Also: compile times, the cost of the gradient of a loss of all
 end states relative to the forward pass, and throughput from 64 to 65536 loops.
 
+The jaxroll figures are on one JAX device (one CPU core, like numpy and scipy).
+The script starts JAX with one host device per core
+(`--xla_force_host_platform_device_count`, unless XLA_FLAGS already sets it) and
+also reports `jaxroll_all_devices`: the same call spread over all of them by
+`jr.lift_many`'s data parallelism, i.e. what lift_many gets out of the whole machine.
+
 Run: `python bench/bench_lift.py` (writes bench/results/lift.json and
 bench/results/lift_throughput.png; `--quick` for a smoke run).
 """
@@ -32,6 +38,12 @@ import os
 import platform
 import sys
 import time
+
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
+    ).strip()
 
 import jax
 
@@ -281,13 +293,27 @@ def jaxroll_curves(kind, data):
 _CURVES = {}
 
 
-def jaxroll_run(kind, data, **options):
+def one_device():
+    return jax.devices()[:1]
+
+
+def jaxroll_run(kind, data, devices=None, **options):
+    """`jr.lift_many` on `devices` (default: one device, as the other engines)."""
     # The batched curves are input data: built once, outside the timings.
     key = (kind, id(data))
     if key not in _CURVES:
         _CURVES[key] = (data, jax.block_until_ready(jaxroll_curves(kind, data)))
     curves = _CURVES[key][1]
-    traj = jr.lift_many(PAIR, jnp.zeros(5), curves, n_save=2, throw=False, **options)
+    devices = one_device() if devices is None else devices
+    traj = jr.lift_many(
+        PAIR,
+        jnp.zeros(5),
+        curves,
+        n_save=2,
+        throw=False,
+        devices=devices,
+        **options,
+    )
     R = traj.poses[:, -1, :3, :3]
     jax.block_until_ready(R)
     return np.asarray(R), np.asarray(traj.num_steps), np.asarray(traj.result._value)
@@ -427,8 +453,21 @@ def max_err(R, Rref):
 # --------------------------------------------------------------------- main
 
 
+def interleaved(fns, repeats):
+    """`repeats` rounds that run every route once in turn (a noisy spell on this
+    shared machine then hits all of them alike); medians, times and last outputs."""
+    times, outs = {k: [] for k in fns}, {}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            outs[name] = fn()
+            times[name].append(time.perf_counter() - t)
+    return {k: (float(np.median(v)), v, outs[k]) for k, v in times.items()}
+
+
 def bench_kind(kind, data, Rref, args, options, solver, repeats, B):
-    """All engines on one problem family; returns the report entry."""
+    """All engines on one problem family; returns the report entry. jaxroll (one
+    device and all devices) and numpy RK4 are timed in interleaved rounds."""
     entry = {}
     # ---- jaxroll: loosest tolerance on a ladder reaching the target accuracy
     for tol in (1e-8, 5e-9, 2e-9, 1e-9, 5e-10):
@@ -437,10 +476,39 @@ def bench_kind(kind, data, Rref, args, options, solver, repeats, B):
         first = time.perf_counter() - t0
         if max_err(R, Rref) <= TARGET and np.all(codes == 0):
             break
-    med, times, (R, steps, codes) = timed(
-        lambda tol=tol: jaxroll_run(kind, data, rtol=tol, atol=tol, **options),
-        repeats,
+
+    # ---- (b) numpy RK4 at equal accuracy: fewest steps on a ladder
+    ladder = [8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024]
+    if kind == "fourier":
+        ladder = [x * 5 for x in ladder]
+    run_rk4 = (
+        (lambda n: rk4_polygons(data, n))
+        if kind == "polygons"
+        else (lambda n: rk4_fourier(data[0], data[1], n))
     )
+    n_ok, err = None, None
+    for n in ladder:
+        err = max_err(run_rk4(n), Rref)
+        if err <= TARGET:
+            n_ok = n
+            break
+
+    fns = {
+        "jaxroll": lambda: jaxroll_run(kind, data, rtol=tol, atol=tol, **options),
+        "numpy_rk4": lambda: run_rk4(n_ok),
+    }
+    # jaxroll on all devices (one per core): lift_many's data parallelism
+    devices = jax.devices()
+    if len(devices) > 1:
+        fns["jaxroll_all_devices"] = lambda: jaxroll_run(
+            kind, data, devices=devices, rtol=tol, atol=tol, **options
+        )
+        t0 = time.perf_counter()
+        fns["jaxroll_all_devices"]()
+        first_all = time.perf_counter() - t0
+    timings = interleaved(fns, repeats)
+
+    med, times, (R, steps, codes) = timings["jaxroll"]
     entry["jaxroll"] = {
         "solver": type(solver).__name__,
         "rtol=atol": tol,
@@ -457,23 +525,22 @@ def bench_kind(kind, data, Rref, args, options, solver, repeats, B):
         "max_error": max_err(R, Rref),
     }
     print(kind, "jaxroll", json.dumps(entry["jaxroll"], default=float)[:300])
+    if "jaxroll_all_devices" in timings:
+        med, times, (R, steps, codes) = timings["jaxroll_all_devices"]
+        entry["jaxroll_all_devices"] = {
+            "devices": len(devices),
+            "rtol=atol": tol,
+            "seconds": med,
+            "times": times,
+            "first_call_seconds": first_all,
+            "loops_per_s": B / med,
+            "steps_per_s": float(steps.sum() / med),
+            "max_error": max_err(R, Rref),
+            "failed": int((codes != 0).sum()),
+        }
+        print(kind, "jaxroll all devices", entry["jaxroll_all_devices"]["loops_per_s"])
 
-    # ---- (b) numpy RK4 at equal accuracy
-    ladder = [8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024]
-    if kind == "fourier":
-        ladder = [x * 5 for x in ladder]
-    run_rk4 = (
-        (lambda n: rk4_polygons(data, n))
-        if kind == "polygons"
-        else (lambda n: rk4_fourier(data[0], data[1], n))
-    )
-    n_ok, err = None, None
-    for n in ladder:
-        err = max_err(run_rk4(n), Rref)
-        if err <= TARGET:
-            n_ok = n
-            break
-    med, times, R = timed(lambda n=n_ok: run_rk4(n), max(2, repeats // 2))
+    med, times, R = timings["numpy_rk4"]
     steps_per_loop = n_ok * (V - 1 if kind == "polygons" else 1)
     entry["numpy_rk4"] = {
         "steps_per_piece": n_ok,
@@ -545,6 +612,14 @@ def bench_kind(kind, data, Rref, args, options, solver, repeats, B):
         "vs_numpy_rk4": jx / entry["numpy_rk4"]["loops_per_s"],
         "vs_plain_vmap": jx / entry["plain_vmap_diffrax"]["loops_per_s"],
     }
+    if "jaxroll_all_devices" in entry:
+        ja = entry["jaxroll_all_devices"]["loops_per_s"]
+        entry["speedup_all_devices"] = {
+            "vs_scipy": ja / entry["scipy_dop853"]["loops_per_s"],
+            "vs_numpy_rk4": ja / entry["numpy_rk4"]["loops_per_s"],
+            "vs_plain_vmap": ja / entry["plain_vmap_diffrax"]["loops_per_s"],
+            "vs_one_device": ja / jx,
+        }
     print(kind, "speedups", entry["speedup"])
     return entry
 
@@ -604,6 +679,7 @@ def main():
             curves,
             n_save=2,
             throw=False,
+            devices=one_device(),
             rtol=tol,
             atol=tol,
             **options,
@@ -618,13 +694,21 @@ def main():
     t0 = time.perf_counter()
     jax.block_until_ready(vg(a, b))
     cg = time.perf_counter() - t0
-    mf, tf, _ = timed(lambda: jax.block_until_ready(fwd(a, b)), repeats)
-    mg, tg, _ = timed(lambda: jax.block_until_ready(vg(a, b)), repeats)
+    timings = interleaved(
+        {
+            "forward": lambda: jax.block_until_ready(fwd(a, b)),
+            "value_and_grad": lambda: jax.block_until_ready(vg(a, b)),
+        },
+        repeats,
+    )
+    mf, tf, _ = timings["forward"]
+    mg, tg, _ = timings["value_and_grad"]
     report["gradient"] = {
         "problem": "fourier",
         "forward_seconds": mf,
         "value_and_grad_seconds": mg,
         "ratio": mg / mf,
+        "ratio_per_round": [g / f for f, g in zip(tf, tg, strict=True)],
         "forward_compile_seconds": cf - mf,
         "grad_compile_seconds": cg - mg,
     }
@@ -678,8 +762,18 @@ def main():
                 [r["loops"] for r in table],
                 [r[kind]["loops_per_s"] for r in table],
                 "o-",
-                label=f"jaxroll, {kind}",
+                label=f"jaxroll, {kind} (1 device)",
             )
+            if "jaxroll_all_devices" in report[kind]:
+                e = report[kind]["jaxroll_all_devices"]
+                ax.loglog(
+                    [B],
+                    [e["loops_per_s"]],
+                    "*",
+                    ms=10,
+                    color="C0" if kind == "polygons" else "C1",
+                    label=f"jaxroll, {kind}, {e['devices']} devices",
+                )
             for base, style in (("numpy_rk4", "--"), ("plain_vmap_diffrax", ":")):
                 ax.axhline(
                     report[kind][base]["loops_per_s"],
@@ -702,9 +796,8 @@ def main():
         )
     except ImportError:
         pass
-    print(
-        json.dumps({k: report[k]["speedup"] for k in ("polygons", "fourier")}, indent=1)
-    )
+    for key in ("speedup", "speedup_all_devices"):
+        print(key, json.dumps({k: report[k].get(key) for k in ("polygons", "fourier")}))
 
 
 if __name__ == "__main__":

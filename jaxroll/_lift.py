@@ -9,7 +9,8 @@ body `o`:
 (`R_psi` is symmetric with `R_psi^2 = I`, so the same formula serves both ways round).
 This is integrated with diffrax. The ODE state is `(u_o, psi, s)` (`s` the rolled
 length) together with the chart index of each body, carried as floats with zero
-derivative. After every accepted step a thin solver wrapper (`_ChartSwitching`)
+derivative; diffrax sees it as a tuple of six scalars (`_pack`), the layout that a
+vmapped Runge-Kutta step handles fastest. After every accepted step a thin solver wrapper (`_ChartSwitching`)
 checks both contact points; one that is within `chart_margin` of the edge of its
 chart is moved to the atlas chart where it is farthest from the edge (transition map
 for `q`, `psi` re-expressed by the angle between the two Gaussian frames), and an FSAL
