@@ -297,23 +297,21 @@ def one_device():
     return jax.devices()[:1]
 
 
+def jaxroll_lift(curves, devices=None, **options):
+    """The benchmark's `jr.lift_many` call: end points only, per-element result
+    codes, on `devices` (default: one device, as the other engines)."""
+    devices = one_device() if devices is None else devices
+    return jr.lift_many(
+        PAIR, jnp.zeros(5), curves, n_save=2, throw=False, devices=devices, **options
+    )
+
+
 def jaxroll_run(kind, data, devices=None, **options):
-    """`jr.lift_many` on `devices` (default: one device, as the other engines)."""
     # The batched curves are input data: built once, outside the timings.
     key = (kind, id(data))
     if key not in _CURVES:
         _CURVES[key] = (data, jax.block_until_ready(jaxroll_curves(kind, data)))
-    curves = _CURVES[key][1]
-    devices = one_device() if devices is None else devices
-    traj = jr.lift_many(
-        PAIR,
-        jnp.zeros(5),
-        curves,
-        n_save=2,
-        throw=False,
-        devices=devices,
-        **options,
-    )
+    traj = jaxroll_lift(_CURVES[key][1], devices, **options)
     R = traj.poses[:, -1, :3, :3]
     jax.block_until_ready(R)
     return np.asarray(R), np.asarray(traj.num_steps), np.asarray(traj.result._value)
@@ -673,17 +671,7 @@ def main():
         curves = eqx.filter_vmap(
             lambda a, b: jr.curves.FourierLoop(jnp.zeros(2), a, b)
         )(a, b)
-        traj = jr.lift_many(
-            PAIR,
-            jnp.zeros(5),
-            curves,
-            n_save=2,
-            throw=False,
-            devices=one_device(),
-            rtol=tol,
-            atol=tol,
-            **options,
-        )
+        traj = jaxroll_lift(curves, rtol=tol, atol=tol, **options)
         return jnp.sum(W[None] * traj.poses[:, -1, :3, :3])
 
     fwd = jax.jit(loss)

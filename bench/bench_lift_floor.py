@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 from bench_lift import (  # noqa: E402
     RESULTS_DIR,
     V,
+    interleaved,
     jaxroll_run,
     machine_info,
     make_polygons,  # noqa: E402
@@ -104,22 +105,6 @@ def jaxroll_route(data):
     return run
 
 
-def timed_interleaved(fns, repeats):
-    """First call of each route, then `repeats` rounds that run every route once in
-    turn (so a noisy spell on this shared machine hits all routes alike)."""
-    first, outs, ts = {}, {}, {k: [] for k in fns}
-    for name, fn in fns.items():
-        t = time.perf_counter()
-        outs[name] = fn()
-        first[name] = time.perf_counter() - t
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t = time.perf_counter()
-            outs[name] = fn()
-            ts[name].append(time.perf_counter() - t)
-    return first, ts, outs
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
@@ -135,15 +120,20 @@ def main():
             jnp.asarray(data), B, scalar_leaves=True
         ),
     }
-    first, times, outs = timed_interleaved(fns, repeats)
+    first = {}
+    for name, fn in fns.items():
+        t = time.perf_counter()
+        fn()
+        first[name] = time.perf_counter() - t
+    timings = interleaved(fns, repeats)
     routes = {}
     for name in fns:
-        med = float(np.median(times[name]))
-        steps = np.asarray(outs[name][1])
+        med, times, out = timings[name]
+        steps = np.asarray(out[1])
         routes[name] = {
             "first_call_s": first[name],
             "median_s": med,
-            "times_s": times[name],
+            "times_s": times,
             "loops_per_s": B / med,
             "steps_mean": float(steps.mean()),
             "steps_max": int(steps.max()),

@@ -10,8 +10,8 @@ body `o`:
 This is integrated with diffrax. The ODE state is `(u_o, psi, s)` (`s` the rolled
 length) together with the chart index of each body, carried as floats with zero
 derivative; diffrax sees it as a tuple of six scalars (`_pack`), the layout that a
-vmapped Runge-Kutta step handles fastest. After every accepted step a thin solver wrapper (`_ChartSwitching`)
-checks both contact points; one that is within `chart_margin` of the edge of its
+vmapped Runge-Kutta step handles fastest. After every accepted step a thin solver
+wrapper (`_ChartSwitching`) checks both contact points; one that is within `chart_margin` of the edge of its
 chart is moved to the atlas chart where it is farthest from the edge (transition map
 for `q`, `psi` re-expressed by the angle between the two Gaussian frames), and an FSAL
 solver re-evaluates its first stage. This happens per batch element, under `jit` and
@@ -415,8 +415,8 @@ def _pack(y) -> tuple:
     """The ODE state as diffrax sees it: a tuple of six scalars `(u_o, v_o, psi, s,
     chart_o, chart_c)` rather than one (6,) array. Under `vmap` each leaf's stage
     buffer is then (batch, stages), which a Runge-Kutta step combines without the
-    transposing copy that a (batch, stages, 6) buffer needs (about half the cost of a
-    vmapped Dopri8 step on small states, `bench/bench_lift.py`)."""
+    transposing copy that a (batch, stages, 6) buffer needs (half the cost of a
+    vmapped Dopri8 step on small states: `bench/bench_lift_floor.py`)."""
     return tuple(y[i] for i in range(6))
 
 
@@ -427,7 +427,7 @@ def _unpack(y) -> Array:
 
 def _state_norm(y) -> Array:
     # The chart indices carry no error; control the error of (u_o, psi, s) only.
-    return optx.rms_norm(jnp.stack(y[:4]))
+    return optx.rms_norm(y[:4])
 
 
 # --------------------------------------------------------------------- results
