@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ._contact import Config, ContactPair
+from ._contact import Config, ContactPair, as_config
 from ._misc import safe_norm
 
 
@@ -133,3 +133,23 @@ def pose_check(
         keep = ~jnp.any(straddle, axis=1)
         slip, spin = jnp.where(keep, slip, 0.0), jnp.where(keep, spin, 0.0)
     return PoseCheck(slip=slip, spin=spin, speed=speed)
+
+
+def rotation_angle(Ra: Array, Rb: Array) -> Array:
+    """Angle of the rotation `Ra Rb^T`, accurate near 0 (atan2 of sin and cos)."""
+    D = Ra @ Rb.T
+    w = jnp.stack([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]])
+    return jnp.arctan2(0.5 * safe_norm(w), 0.5 * (jnp.trace(D) - 1))
+
+
+def config_error(pair: ContactPair, p, pf) -> Array:
+    """Chart-independent distance between two configurations: the largest of the
+    distances between the contact points on obj1 and on obj2 (in R^3, body frames)
+    and the angle of the relative rotation between the two poses (so psi counts
+    modulo 2 pi). Zero iff `p` and `pf` are the same contact configuration."""
+    p, pf = as_config(p, pair.dim), as_config(pf, pair.dim)
+    F1, c1, F2, c2 = pair.contact_frames(p)
+    G1, d1, G2, d2 = pair.contact_frames(pf)
+    g, h = pair.pose(p, check=False), pair.pose(pf, check=False)
+    ang = rotation_angle(g[:3, :3], h[:3, :3])
+    return jnp.max(jnp.stack([safe_norm(c1 - d1), safe_norm(c2 - d2), jnp.abs(ang)]))

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, ArrayLike
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
@@ -35,6 +35,7 @@ from ._geometry import local_geometry, singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._results import RESULTS
 from ._surface import AbstractSurface, Plane, Sphere
+from ._types import Trajectory
 
 __all__ = ["Trajectory", "lift", "lift_many", "rechart"]
 
@@ -428,56 +429,6 @@ def _unpack(y) -> Array:
 def _state_norm(y) -> Array:
     # The chart indices carry no error; control the error of (u_o, psi, s) only.
     return optx.rms_norm(y[:4])
-
-
-# --------------------------------------------------------------------- results
-
-
-class Trajectory(eqx.Module):
-    """The lift of a contact curve (`jr.lift`). Shapes for one lift (`N` save times;
-    `jax.vmap` adds leading batch axes):
-
-    - `ts` (N,): save times in `[0, 1]` (the curve's parameter).
-    - `states` (N, 5): configurations `(u1, v1, u2, v2, psi)`, each contact point in
-      the chart given by `charts`.
-    - `charts` (N, 2) int32: `(chart1, chart2)` at each save time.
-    - `poses` (N, 4, 4): relative pose of obj1 in obj2's frame (`pair.pose`).
-    - `omega` (N, 2): rolling inputs `(w_x, w_y)`, obj1's angular velocity relative to
-      obj2 in obj1's contact frame, per unit of `t` (MATH.md section 5; the right-hand
-      value at a corner).
-    - `length` (N,): length rolled so far (arc length of the contact curve, the same
-      on both bodies).
-    - `final_state` (5,), `final_charts` (2,): the configuration at `t = 1`.
-    - `result`: a `jr.RESULTS` code. Rows after a failure are `inf` (as in diffrax);
-      all outputs are NaN for non-finite inputs.
-    - `num_steps`: solver steps taken (accepted and rejected).
-    """
-
-    ts: Array
-    states: Array
-    charts: Array
-    poses: Array
-    omega: Array
-    length: Array
-    final_state: Float[Array, "5"]
-    final_charts: Int[Array, "2"]
-    final_length: Array
-    result: RESULTS
-    num_steps: Array
-
-    @property
-    def final(self) -> Config:
-        """The configuration at the end of the curve (`t = 1`), a `jr.Config`."""
-        return Config(self.final_state, self.final_charts)
-
-    @property
-    def rolled_length(self) -> Array:
-        """Total rolled length (`length` at `t = 1`)."""
-        return self.final_length
-
-    def config(self, i) -> Config:
-        """The `i`-th saved configuration as a `jr.Config`."""
-        return Config(self.states[i], self.charts[i])
 
 
 # ------------------------------------------------------------------------ lift

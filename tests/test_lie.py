@@ -20,7 +20,7 @@ import pytest
 import sympy as sp
 
 import jaxroll as jr
-from jaxroll._lie import word_str
+from jaxroll._brackets import word_str
 
 pytestmark = pytest.mark.skipif(
     not jax.config.jax_enable_x64, reason="tolerances need float64"

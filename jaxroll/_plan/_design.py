@@ -23,10 +23,10 @@ import numpy as np
 import optax
 from jaxtyping import Array
 
+from .._checks import config_error
 from .._contact import Config, ContactPair, as_config
 from .._misc import rotation_residual, wrap_angle
 from .._results import RESULTS
-from ._types import config_error
 
 
 class LoopDesign(eqx.Module):

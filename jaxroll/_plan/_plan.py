@@ -21,13 +21,14 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
+from .._checks import config_error
 from .._contact import Config, ContactPair, as_config
 from .._geometry import local_geometry
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
 from .._surface import Plane, Sphere
+from .._types import Plan, Segment
 from ._ball_plan import ball_plan_polylines, split_vertices
-from ._types import Plan, Segment, config_error
 
 
 def _curves():
@@ -523,7 +524,7 @@ def _jit_ball(opts):
 
 
 def _any_pair(pair, p0, pf, opts, seed, restarts, n_vertices):
-    from .._lie import reachability
+    from .._reach import reachability
 
     report = reachability(pair, p0, pf)
     if not report.reachable:

@@ -1,0 +1,229 @@
+"""Lie brackets and Hall bases of vector fields (MATH.md section 4).
+
+`lie_bracket` composes vector fields with jvps; `hall_basis` lists iterated brackets
+without redundant elements; `lie_frame` evaluates a whole Hall basis of a frame of
+fields at once (sharing every primal and batching the jvps of each level with
+`jax.vmap`).
+"""
+
+from collections.abc import Callable, Sequence
+from typing import Any, TypeAlias
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike
+
+from ._misc import as_float, safe_norm
+
+HallWord: TypeAlias = int | tuple["HallWord", "HallWord"]
+
+# --------------------------------------------------------------------- brackets
+
+
+class LieBracket(eqx.Module):
+    """The Lie bracket `[X, Y](p) = DY(p) X(p) - DX(p) Y(p)` of two vector fields
+    (MATH.md section 4), itself a vector field: call it as `Z(p, *args)`.
+
+    `X(p, *args)` and `Y(p, *args)` map a point `p` of shape (n,) to a tangent vector
+    of shape (n,); the extra `args` are passed through and not differentiated. Made
+    by `jr.lie_bracket`; brackets nest to any depth.
+    """
+
+    X: Callable
+    Y: Callable
+
+    def __call__(self, p: Array, *args: Any) -> Array:
+        p = as_float(p)
+        X = lambda q: self.X(q, *args)
+        Y = lambda q: self.Y(q, *args)
+        x, y = X(p), Y(p)
+        if x.shape != p.shape or y.shape != p.shape:
+            raise ValueError(
+                "lie_bracket: both vector fields must return a tangent vector of the "
+                f"point's shape {p.shape}, got {x.shape} and {y.shape}."
+            )
+        return jax.jvp(Y, (p,), (x,))[1] - jax.jvp(X, (p,), (y,))[1]
+
+
+def lie_bracket(X: Callable, Y: Callable) -> LieBracket:
+    """The Lie bracket `[X, Y]` of two vector fields, as a new vector field.
+
+    **Arguments:** `X`, `Y`: functions `p -> p'` from shape (n,) to (n,) (extra
+    positional arguments are passed through: `X(p, *args)`). Any JAX-traceable field
+    works, including other brackets.
+
+    **Returns:** a callable `Z` with `Z(p) = DY(p) X(p) - DX(p) Y(p)` (two jvps, MATH.md
+    section 4). Flowing along `X, Y, -X, -Y` for time `s` each moves `p` by
+    `s^2 Z(p) + O(s^3)`.
+
+    **Example:**
+
+        X1 = lambda p: pair.rolling_fields(p)[:, 0]
+        X2 = lambda p: pair.rolling_fields(p)[:, 1]
+        X3 = jr.lie_bracket(X1, X2)
+        X4 = jr.lie_bracket(X1, X3)
+
+    To evaluate many brackets of one frame of fields at once, `jr.lie_frame`
+    compiles faster: it shares the primal and batches the jvps of each depth.
+    """
+    if not callable(X) or not callable(Y):
+        raise TypeError("lie_bracket: both arguments must be callables p -> p'.")
+    return LieBracket(X, Y)
+
+
+# ------------------------------------------------------------------- Hall basis
+
+
+def hall_basis(num_generators: int, depth: int) -> tuple[HallWord, ...]:
+    """A Hall basis of the free Lie algebra on `num_generators` generators, up to
+    degree `depth`, ordered by degree.
+
+    A generator is its index `i` (0-based: `0` is X1); a bracket `[A, B]` is the pair
+    `(A, B)`. With the basis ordered by degree (and by construction within a degree),
+    `(A, B)` is a Hall word when `A < B` and, if `B = (B1, B2)`, `B1 <= A`. For two
+    generators this gives X1, X2, [X1,X2], [X1,[X1,X2]], [X2,[X1,X2]], ... (MATH.md
+    section 4's X3, X4, X5); the number of words of degree k is Witt's formula
+    `(1/k) sum_{d|k} mu(d) m^(k/d)`: 2, 1, 2, 3, 6, 9, ... for m = 2.
+    """
+    if int(num_generators) < 1 or int(depth) < 1:
+        raise ValueError("hall_basis: need num_generators >= 1 and depth >= 1.")
+    words, left, right, degree = _hall_indices(int(num_generators), int(depth))
+    return words
+
+
+def _hall_indices(m: int, depth: int):
+    """Hall words plus, for each, the indices of its factors (-1 for generators) and
+    its degree."""
+    words: list[HallWord] = list(range(m))
+    left, right, degree = [-1] * m, [-1] * m, [1] * m
+    for k in range(2, depth + 1):
+        new = []
+        for b in range(len(words)):
+            for a in range(b):
+                if degree[a] + degree[b] != k:
+                    continue
+                if right[b] >= 0 and left[b] > a:
+                    continue
+                new.append((a, b))
+        for a, b in new:
+            words.append((words[a], words[b]))
+            left.append(a)
+            right.append(b)
+            degree.append(k)
+    return tuple(words), tuple(left), tuple(right), tuple(degree)
+
+
+def word_str(word: HallWord, names: Sequence[str] | None = None) -> str:
+    """`(0, (0, 1))` -> `"[X1, [X1, X2]]"` (or with the given generator names)."""
+    if isinstance(word, int):
+        return names[word] if names is not None else f"X{word + 1}"
+    return f"[{word_str(word[0], names)}, {word_str(word[1], names)}]"
+
+
+# ------------------------------------------------------------------------ frames
+
+
+def _level_plan(left, right, degree, k):
+    """For the words of degree k: which derivatives they need. A word `(a, b)` needs
+    `D col_b [col_a]` and `D col_a [col_b]`; a tangent `t` is pushed through the
+    function of the lowest level that holds all its partners."""
+    new = [i for i, d in enumerate(degree) if d == k]
+    partner_deg: dict[int, int] = {}
+    for i in new:
+        a, b = left[i], right[i]
+        partner_deg[a] = max(partner_deg.get(a, 0), degree[b])
+        partner_deg[b] = max(partner_deg.get(b, 0), degree[a])
+    groups: dict[int, list[int]] = {}
+    for t, level in sorted(partner_deg.items()):
+        groups.setdefault(level, []).append(t)
+    return new, groups
+
+
+def _frame_function(fields: Callable, m: int, depth: int) -> Callable:
+    """`fn(p) -> (frame, scales)`: the Hall basis of the columns of `fields(p)` (n, m)
+    up to `depth`, columns in `hall_basis` order, and each column's cancellation
+    scale (see `lie_frame`)."""
+    words, left, right, degree = _hall_indices(m, depth)
+    counts = [sum(1 for d in degree if d <= k) for k in range(depth + 1)]
+
+    def level(k: int, p, with_scales: bool):
+        f = fields(p)
+        if f.ndim != 2 or f.shape != (p.shape[0], m):
+            raise ValueError(
+                f"lie_frame: `fields(p)` must have shape ({p.shape[0]}, {m}) (one "
+                f"column per vector field), got {f.shape}."
+            )
+        if k == 1:
+            return f, (safe_norm(f, axis=0) if with_scales else None)
+        cols, scales = level(k - 1, p, with_scales)
+        new, groups = _level_plan(left, right, degree, k)
+        deriv: dict[tuple[int, int], Array] = {}
+        for lvl, ts in groups.items():
+            tangents = cols[:, jnp.asarray(ts)].T
+
+            def push(t, lvl=lvl):
+                return jax.jvp(lambda q: level(lvl, q, False)[0], (p,), (t,))[1]
+
+            d = jax.vmap(push)(tangents)  # (len(ts), n, counts[lvl])
+            for j, t in enumerate(ts):
+                deriv[t] = d[j]
+        out, out_scales = [], []
+        for i in new:
+            a, b = left[i], right[i]
+            # deriv[t][:, c] is D(col c)[col t]: [A, B] = DB A - DA B.
+            db_a, da_b = deriv[a][:, b], deriv[b][:, a]
+            out.append(db_a - da_b)
+            if with_scales:
+                out_scales.append(safe_norm(db_a) + safe_norm(da_b))
+        cols = jnp.concatenate([cols, jnp.stack(out, axis=1)], axis=1)
+        if with_scales:
+            scales = jnp.concatenate([scales, jnp.stack(out_scales)])
+        return cols, scales
+
+    def fn(p):
+        p = as_float(p)
+        frame, scales = level(depth, p, True)
+        assert frame.shape[1] == counts[depth]
+        return frame, scales
+
+    return fn
+
+
+def lie_frame(
+    fields: Callable, p: ArrayLike, depth: int = 3, *args: Any
+) -> tuple[Array, Array]:
+    """All Hall-basis brackets of a frame of vector fields, up to `depth`, at `p`.
+
+    **Arguments:**
+    - `fields`: `fields(p, *args) -> (n, m)`, one vector field per column (e.g.
+      `pair.rolling_fields`, whose columns are X1, X2).
+    - `p`: the point, shape (n,). Batch with `jax.vmap`.
+    - `depth`: largest bracket degree.
+
+    **Returns:** `(frame, scales)`: `frame` (n, k) holds the values of the words of
+    `jr.hall_basis(m, depth)` in that order (for m = 2, depth 3: X1, X2, [X1,X2],
+    [X1,[X1,X2]], [X2,[X1,X2]]); `scales` (k,) is each column's *cancellation
+    scale*: `|X_i|` for a generator and `|DB A| + |DA B|` for `[A, B]`. A bracket
+    that vanishes identically comes out as round-off of relative size `eps` against
+    its scale, which is what `growth_vector`'s tolerance is measured against.
+
+    Each degree is one `jax.vmap` of jvps of the previous degree's frame function
+    (only along the columns each new bracket needs), so the frame compiles in about
+    half the time of the same brackets composed with `jr.lie_bracket` (see
+    `bench/bench_lie.py`); the values agree to round-off.
+    """
+    p = as_float(p)
+    p = eqx.error_if(
+        p, ~jnp.all(jnp.isfinite(p)), "lie_frame: the point `p` contains NaN or inf."
+    )
+    m = jax.eval_shape(lambda q: fields(q, *args), p).shape[-1]
+    return _frame_function(lambda q: fields(q, *args), m, depth)(p)
+
+
+# -------------------------------------------------------------- singular values
+
+
+def singular_values(a: Array) -> Array:
+    """Singular values of a small matrix, descending, shape (min(n, k),)."""
+    return jnp.linalg.svd(as_float(a), compute_uv=False)

@@ -1,0 +1,311 @@
+"""The result types: `Trajectory` (a lift or commanded roll), `Segment` and `Plan`
+(a planned path), and the plan file format (`save_plan`/`load_plan`).
+
+Plan files are portable JSON or NPZ. Both hold the same record: format version,
+status, message, error, rolled length, p0 and pf (coords and charts), the trajectory
+(`ts`, `states`, `charts`, `poses`, `omega`, `length`) and the segments (role, body,
+curve type and its arrays). Loading gives back a `jr.Plan` whose trajectory is a
+`jr.Trajectory` and whose segments hold `jr.curves.Polyline`s (other curve types are
+stored as their sampled points and come back as polylines through those samples).
+"""
+
+import json
+import os
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._contact import Config
+from ._curves import Polyline
+from ._results import RESULTS
+
+
+class Trajectory(eqx.Module):
+    """The lift of a contact curve (`jr.lift`). Shapes for one lift (`N` save times;
+    `jax.vmap` adds leading batch axes):
+
+    - `ts` (N,): save times in `[0, 1]` (the curve's parameter).
+    - `states` (N, 5): configurations `(u1, v1, u2, v2, psi)`, each contact point in
+      the chart given by `charts`.
+    - `charts` (N, 2) int32: `(chart1, chart2)` at each save time.
+    - `poses` (N, 4, 4): relative pose of obj1 in obj2's frame (`pair.pose`).
+    - `omega` (N, 2): rolling inputs `(w_x, w_y)`, obj1's angular velocity relative to
+      obj2 in obj1's contact frame, per unit of `t` (MATH.md section 5; the right-hand
+      value at a corner).
+    - `length` (N,): length rolled so far (arc length of the contact curve, the same
+      on both bodies).
+    - `final_state` (5,), `final_charts` (2,): the configuration at `t = 1`.
+    - `result`: a `jr.RESULTS` code. Rows after a failure are `inf` (as in diffrax);
+      all outputs are NaN for non-finite inputs.
+    - `num_steps`: solver steps taken (accepted and rejected).
+    """
+
+    ts: Array
+    states: Array
+    charts: Array
+    poses: Array
+    omega: Array
+    length: Array
+    final_state: Float[Array, "5"]
+    final_charts: Int[Array, "2"]
+    final_length: Array
+    result: RESULTS
+    num_steps: Array
+
+    @property
+    def final(self) -> Config:
+        """The configuration at the end of the curve (`t = 1`), a `jr.Config`."""
+        return Config(self.final_state, self.final_charts)
+
+    @property
+    def rolled_length(self) -> Array:
+        """Total rolled length (`length` at `t = 1`)."""
+        return self.final_length
+
+    def config(self, i) -> Config:
+        """The `i`-th saved configuration as a `jr.Config`."""
+        return Config(self.states[i], self.charts[i])
+
+
+ROLES = ("step 1", "bracket", "holonomy", "shooting", "design")
+
+
+class Segment(eqx.Module):
+    """One piece of a plan: a curve on the surface of `on` ("obj1" or "obj2"), in the
+    chart coordinates the plan started it in, labelled with its `role`:
+    "step 1" (Algorithm 4.1, Step 1), "bracket" (Step 2's Lie-bracket loops),
+    "holonomy" (Step 3's loop), "shooting" (the general planner's curve)."""
+
+    role: str = eqx.field(static=True)
+    curve: Any
+    on: str = eqx.field(static=True, default="obj2")
+
+
+class Plan(eqx.Module):
+    """A rolling path from `p0` to `pf` (the result of `jr.plan`).
+
+    - `result`: a `jr.RESULTS` code; `status` reads it as "converged",
+      "unreachable" or "failed", `message` says why.
+    - `error`: `config_error(pair, trajectory end, pf)` (chart-aware, psi mod 2 pi).
+    - `trajectory`: the `jr.Trajectory` of the whole path, densely sampled.
+    - `segments`: the curves used, in order, each a `Segment` with its role.
+    - `length`: total rolled length (arc length of the contact curve on obj2).
+    - `inputs`: the rolling inputs `(omega_x, omega_y)` along the trajectory.
+    """
+
+    result: RESULTS
+    error: Array
+    trajectory: Any
+    segments: tuple[Segment, ...]
+    length: Array
+    p0: Any
+    pf: Any
+    detail: str = eqx.field(static=True, default="")
+
+    @property
+    def status(self) -> str:
+        if self.result == RESULTS.successful:
+            return "converged"
+        if self.result == RESULTS.unreachable:
+            return "unreachable"
+        return "failed"
+
+    @property
+    def message(self) -> str:
+        if self.result == RESULTS.successful:
+            base = "converged"
+        else:
+            base = RESULTS[self.result]
+        return f"{base} {self.detail}".strip()
+
+    @property
+    def inputs(self) -> Array:
+        return self.trajectory.omega
+
+    @property
+    def corner_ts(self):
+        """Curve times of the corners of the plan's path (the knots of its polyline),
+        for `jr.pose_check(pair, plan.trajectory, plan.corner_ts)`."""
+        import numpy as np
+
+        n = sum(s.curve.vertices.shape[-2] for s in self.segments)
+        n -= max(len(self.segments) - 1, 0)
+        return np.linspace(0.0, 1.0, max(n, 2))[1:-1]
+
+    def save(self, path) -> None:
+        """Write the plan to `path` (JSON if it ends in `.json`, else NPZ); read it
+        back with `jr.load_plan`."""
+        save_plan(self, path)
+
+    def summary(self) -> dict:
+        """Status, message, error, length and segment roles as a plain dict."""
+        return {
+            "status": self.status,
+            "message": self.message,
+            "error": float(self.error),
+            "length": float(self.length),
+            "segments": [s.role for s in self.segments],
+            "num_samples": int(self.trajectory.ts.shape[0]),
+        }
+
+    def __repr__(self) -> str:
+        try:
+            return (
+                f"Plan(status={self.status!r}, error={float(self.error):.3e}, "
+                f"length={float(self.length):.4f}, "
+                f"segments={[s.role for s in self.segments]})"
+            )
+        except Exception:  # traced or batched
+            return "Plan(<batched>)"
+
+
+# ------------------------------------------------------------------ plan files
+
+FORMAT = "jaxroll-plan/1"
+_RESULT_NAMES = [
+    "successful",
+    "max_steps",
+    "chart_singular",
+    "outside_domain",
+    "relative_curvature_singular",
+    "nonfinite_input",
+    "no_convergence",
+    "unreachable",
+]
+
+
+def _result_name(result) -> str:
+    for name in _RESULT_NAMES:
+        if bool(result == getattr(RESULTS, name)):
+            return name
+    # codes from diffrax/optimistix that a lift may pass through
+    return "no_convergence"
+
+
+def _segment_record(seg: Segment) -> dict:
+    curve = seg.curve
+    if hasattr(curve, "vertices"):
+        pts = np.asarray(curve.vertices)
+        kind = "polyline"
+    else:
+        ts = np.linspace(0.0, 1.0, 101)
+        pts = np.stack([np.asarray(curve(t)) for t in ts])
+        kind = "samples"
+    return {"role": seg.role, "on": seg.on, "type": kind, "points": pts.tolist()}
+
+
+def plan_record(plan: Plan) -> dict:
+    """The plan as a JSON-ready dict (see the module docstring)."""
+    tr = plan.trajectory
+    return {
+        "format": FORMAT,
+        "status": plan.status,
+        "message": plan.message,
+        "result": _result_name(plan.result),
+        "error": float(plan.error),
+        "length": float(plan.length),
+        "p0": {
+            "coords": np.asarray(plan.p0.coords).tolist(),
+            "charts": np.asarray(plan.p0.charts).tolist(),
+        },
+        "pf": {
+            "coords": np.asarray(plan.pf.coords).tolist(),
+            "charts": np.asarray(plan.pf.charts).tolist(),
+        },
+        "trajectory": {
+            "ts": np.asarray(tr.ts).tolist(),
+            "states": np.asarray(tr.states).tolist(),
+            "charts": np.asarray(tr.charts).tolist(),
+            "poses": np.asarray(tr.poses).tolist(),
+            "omega": np.asarray(tr.omega).tolist(),
+            "length": np.asarray(tr.length).tolist(),
+            "num_steps": int(np.asarray(tr.num_steps)),
+        },
+        "segments": [_segment_record(s) for s in plan.segments],
+    }
+
+
+def save_plan(plan: Plan, path: str | os.PathLike) -> None:
+    """Write `plan` to `path`: JSON if it ends in `.json`, else NPZ."""
+    path = os.fspath(path)
+    rec = plan_record(plan)
+    if path.endswith(".json"):
+        with open(path, "w") as f:
+            json.dump(rec, f)
+        return
+    arrays = {}
+    for k, v in rec["trajectory"].items():
+        arrays[f"trajectory/{k}"] = np.asarray(v)
+    for i, s in enumerate(rec["segments"]):
+        arrays[f"segment{i}/points"] = np.asarray(s["points"])
+    meta = {k: v for k, v in rec.items() if k != "trajectory"}
+    meta["segments"] = [
+        {k: v for k, v in s.items() if k != "points"} for s in rec["segments"]
+    ]
+    arrays["meta"] = np.asarray(json.dumps(meta))
+    np.savez(path, **arrays)
+
+
+def _from_record(rec: dict) -> Plan:
+    if rec.get("format") != FORMAT:
+        raise ValueError(
+            f"load_plan: not a jaxroll plan file (format {rec.get('format')!r}, "
+            f"expected {FORMAT!r})."
+        )
+    t = rec["trajectory"]
+    states = jnp.asarray(t["states"])
+    charts = jnp.asarray(t["charts"], jnp.int32)
+    length = jnp.asarray(t["length"])
+    traj = Trajectory(
+        ts=jnp.asarray(t["ts"]),
+        states=states,
+        charts=charts,
+        poses=jnp.asarray(t["poses"]),
+        omega=jnp.asarray(t["omega"]),
+        length=length,
+        final_state=states[-1],
+        final_charts=charts[-1],
+        final_length=length[-1],
+        result=getattr(RESULTS, rec["result"]),
+        num_steps=jnp.asarray(t.get("num_steps", 0)),
+    )
+    segments = tuple(
+        Segment(s["role"], Polyline(jnp.asarray(s["points"])), s["on"])
+        for s in rec["segments"]
+    )
+    return Plan(
+        result=getattr(RESULTS, rec["result"]),
+        error=jnp.asarray(rec["error"]),
+        trajectory=traj,
+        segments=segments,
+        length=jnp.asarray(rec["length"]),
+        p0=Config(rec["p0"]["coords"], rec["p0"]["charts"]),
+        pf=Config(rec["pf"]["coords"], rec["pf"]["charts"]),
+    )
+
+
+def load_plan(path: str | os.PathLike) -> Plan:
+    """Read a plan written by `Plan.save`/`jr.save_plan` (JSON or NPZ)."""
+    path = os.fspath(path)
+    try:
+        if path.endswith(".json"):
+            with open(path) as f:
+                rec = json.load(f)
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                traj = {
+                    k.split("/", 1)[1]: z[k].tolist()
+                    for k in z.files
+                    if k.startswith("trajectory/")
+                }
+                for i, s in enumerate(meta["segments"]):
+                    s["points"] = z[f"segment{i}/points"].tolist()
+                meta["trajectory"] = traj
+                rec = meta
+    except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
+        raise ValueError(f"load_plan: cannot read {path!r}: {e}") from None
+    return _from_record(rec)
