@@ -139,6 +139,33 @@ class AbstractSurface(eqx.Module):
     def _embed(self, q: Coords, i: int) -> Point:
         """`f_i(q)` for a static chart index `i`."""
 
+    # ------------------------------------------------------------ capabilities
+    # Static facts about the whole surface that let planners and lifts pick a
+    # better formulation. They describe the shape, not the class: a user's surface
+    # that is a round sphere in the paper's charts may say so and gets the same
+    # routes as `jr.Sphere`.
+
+    @property
+    def flat(self) -> bool:
+        """Whether the surface is the plane `z = 0` of its body frame in one chart
+        that is an isometry, `f(u, v) = (u, v, 0)` with normal `+z` (so `M = I`,
+        `K = 0`, `T = 0` everywhere): what Algorithm 4.1 assumes of obj2."""
+        return False
+
+    @property
+    def sphere_radius(self) -> Array | None:
+        """The radius if the surface is a round sphere centred at the body origin in
+        the paper's two charts (MATH.md section 1), else None: the rolling equations
+        of such a ball are linear on SO(3) (closed-form lifts, Algorithm 4.1)."""
+        return None
+
+    @property
+    def strictly_convex(self) -> bool:
+        """Whether the surface is closed and strictly convex (positive definite
+        curvature form everywhere, outward normals), so that it rolls on a plane
+        with an invertible relative curvature at every configuration."""
+        return False
+
     def _jet(self, q: Coords, i: int) -> tuple[Point, Array, Array]:
         """`(f, J, H)` of chart `i` at `q`: the point (3,), `J = [f_u f_v]` (3, 2)
         and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2). Default: nested forward-mode
@@ -374,6 +401,14 @@ class Sphere(AbstractSurface):
         self.radius = _positive_param("radius", radius, "Sphere")
 
     @property
+    def sphere_radius(self) -> Array:
+        return self.radius
+
+    @property
+    def strictly_convex(self) -> bool:
+        return True
+
+    @property
     def num_charts(self) -> int:
         return 2
 
@@ -423,6 +458,10 @@ class Ellipsoid(AbstractSurface):
         )
 
     @property
+    def strictly_convex(self) -> bool:
+        return True
+
+    @property
     def num_charts(self) -> int:
         return 2
 
@@ -451,6 +490,10 @@ class Ellipsoid(AbstractSurface):
 
 class Plane(AbstractSurface):
     """The plane z = 0 with chart `(u, v) -> (u, v, 0)` on all of R^2, normal +z."""
+
+    @property
+    def flat(self) -> bool:
+        return True
 
     @property
     def num_charts(self) -> int:
