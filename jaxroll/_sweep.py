@@ -11,9 +11,15 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ._contact import ContactPair
-from ._rank import _evaluate, _strong, default_rtol, sample_configs
+from ._rank import _CHUNK, _evaluate, _strong, default_rtol, sample_configs
 
 # ------------------------------------------------------------- parameter sweeps
+
+# A zoom stops without a drop once the measure is this flat across its bracket,
+# relative to its value at the minimum: a positive minimum, not a zero. (Near a zero
+# of the form c |x - x0|^p the farther end of the bracket is at least 3^p - 1 times
+# the minimum above it, so a drop never stops here.)
+_FLAT = 1e-3
 
 
 class SweepReport(eqx.Module):
@@ -57,6 +63,32 @@ class SweepReport(eqx.Module):
         return head + ", dropping at " + drops + "."
 
 
+def _zoom(evaluate, measure, triple, per_round, max_rounds, xtol):
+    """Narrow the bracket `triple = [(x, rank, measure)] * 3` (a minimum of the
+    measure at the middle point) around the minimum: `per_round` new points evenly
+    inside the bracket each round, the new bracket the neighbours of the smallest
+    measure among all points so far in it. Returns `(x, rank, measure)` at the
+    smallest measure found."""
+    (lo, best, hi) = triple
+    for _ in range(max_rounds):
+        if hi[0] - lo[0] <= xtol * max(1.0, abs(best[0])):
+            break
+        if max(lo[2], hi[2]) - best[2] <= _FLAT * best[2]:
+            break
+        values = np.linspace(lo[0], hi[0], per_round + 2)[1:-1]
+        g, s, v = evaluate(values)
+        m = measure(s, v)
+        # (a new point may coincide with `best`: two equal abscissae would make a
+        # bracket of width 0 on the wrong side)
+        known = {float(p[0]): p for p in (lo, best, hi)}
+        new = {float(values[j]): (values[j], g[j], m[j]) for j in range(per_round)}
+        points = [p for _, p in sorted({**new, **known}.items())]
+        j = int(np.nanargmin([p[2] for p in points]))
+        best = points[j]
+        lo, hi = points[max(j - 1, 0)], points[min(j + 1, len(points) - 1)]
+    return best
+
+
 def rank_sweep(
     family: Callable[[Array], ContactPair],
     params: ArrayLike,
@@ -66,8 +98,8 @@ def rank_sweep(
     seed: int = 0,
     rtol: float | None = None,
     refine: bool = True,
-    max_rounds: int = 20,
-    xtol: float = 1e-10,
+    max_rounds: int = 60,
+    xtol: float | None = None,
     margin: float = 0.02,
     singular_margin: float = 1e-2,
     extent: float = 1.0,
@@ -82,13 +114,21 @@ def rank_sweep(
     - `params` (K,): parameter grid.
     - `num_samples`: configurations per chart pair (`jr.sample_configs`), the same
       for every parameter.
-    - `refine`: locate drops between grid points: every interior local minimum of
-      the measure is zoomed into (K new points per round, up to `max_rounds`, until
-      the bracket is `xtol` wide); a drop is reported where the generic rank at the
-      minimum is below the family's generic rank.
+    - `refine`: locate drops between grid points. Every interior local minimum of
+      the measure (outside runs of lower rank) is zoomed into: each round evaluates
+      new points evenly inside the bracket around the smallest measure so far (as
+      many as fill one compiled chunk of configurations, at least 3) and narrows it
+      to that point's neighbours, until the bracket is `xtol` wide (relative, for
+      parameters above 1; default `8 eps` of the dtype), `max_rounds` rounds have
+      run, or the measure is flat across the bracket (a positive minimum). The
+      default narrows to floating-point resolution because the rank at a drop is
+      only seen there: near Example 3.2's rho = 1 the singular values vanish at
+      different rates (at |rho - 1| = 1e-10 the rank reads 3, not 2). A drop is reported at the smallest
+      measure found when the generic rank there is below the family's generic rank;
+      it replaces the grid point it was zoomed from.
 
-    **Returns:** a `jr.SweepReport`. For Example 3.2 on [0.2, 5] it reports one drop,
-    at rho = 1 (rank 2).
+    **Returns:** a `jr.SweepReport`. For Example 3.2 it reports one drop, at rho = 1
+    (rank 2), located to `xtol` from a grid as coarse as `jnp.linspace(0.2, 3, 5)`.
     """
     params = np.asarray(params, dtype=float)
     if params.ndim != 1 or params.shape[0] < 3:
@@ -98,6 +138,7 @@ def rank_sweep(
     rtol_ = default_rtol(cfg.coords.dtype) if rtol is None else float(rtol)
     dtype = cfg.coords.dtype
     n = cfg.coords.shape[0]
+    xtol_ = 8 * float(np.finfo(dtype).eps) if xtol is None else float(xtol)
 
     def evaluate(values):
         k = len(values)
@@ -128,26 +169,37 @@ def rank_sweep(
         )
 
     meas = measure(sv, valid)
-    drops = [(params[i], generic[i], meas[i]) for i in np.nonzero(generic < top)[0]]
+    k = len(params)
+    # grid points with a lower rank, by index: a zoom around one replaces it
+    at_grid = {
+        int(i): (params[i], generic[i], meas[i]) for i in np.flatnonzero(generic < top)
+    }
+    refined = []
     if refine:
-        k = len(params)
+        # New points per zoom round: as many parameters as fill one chunk of
+        # `_evaluate` (each round costs one compiled call), at least 3.
+        per_round = max(3, _CHUNK // n)
         for i in range(1, k - 1):
-            if generic[i] < top:
-                continue
             if not (meas[i] <= meas[i - 1] and meas[i] <= meas[i + 1]):
                 continue
-            lo, hi = params[i - 1], params[i + 1]
-            for _ in range(max_rounds):
-                values = np.linspace(lo, hi, k)
-                g, s, v = evaluate(values)
-                m = measure(s, v)
-                j = int(np.nanargmin(m))
-                best = (values[j], g[j], m[j])
-                lo, hi = values[max(j - 1, 0)], values[min(j + 1, k - 1)]
-                if hi - lo <= xtol * max(1.0, abs(values[j])):
-                    break
+            if generic[i - 1] < top or generic[i + 1] < top:
+                continue  # inside a run of lower rank: nothing to narrow
+            best = _zoom(
+                evaluate,
+                measure,
+                [(params[j], generic[j], meas[j]) for j in (i - 1, i, i + 1)],
+                per_round,
+                max_rounds,
+                xtol_,
+            )
             if best[1] < top:
-                drops.append(best)
+                at_grid.pop(i, None)
+                if not any(
+                    abs(best[0] - d[0]) <= xtol_ * max(1.0, abs(best[0]))
+                    for d in refined
+                ):
+                    refined.append(best)
+    drops = list(at_grid.values()) + refined
     drops.sort(key=lambda d: d[0])
     return SweepReport(
         rank=top,
