@@ -2,6 +2,10 @@
 export. Each plan is checked physically (pose no-slip/no-spin by finite differences
 of its poses) and by its end pose against pf's, not only by its own error field."""
 
+import contextlib
+import logging
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -231,6 +235,14 @@ def test_ellipsoid_on_plane():
     assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-7
     chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
+    # Another ellipsoid (its axes are traced arrays) reuses every compiled program.
+    other = jr.ContactPair(jr.Ellipsoid(1.1, 0.9, 1.2), jr.Plane())
+    with compile_log() as compiled:
+        res2 = jr.plan(other, p0, pf, n_save=3201)
+        float(res2.error)
+    assert compiled == [], compiled
+    assert res2.status == "converged" and float(res2.error) <= 1e-8
+    assert np.abs(res2.trajectory.poses[-1] - other.pose(pf)).max() < 1e-7
 
 
 @pytest.mark.slow
@@ -337,3 +349,247 @@ def test_rotation_residual_is_zero_only_at_the_target():
             rotation_residual(jnp.asarray(rel @ target), jnp.asarray(target))
         )
         np.testing.assert_allclose(np.sum(r**2), 2 * (1 - np.cos(angle)), atol=1e-14)
+
+
+# ------------------------------------------------------ planners as strategies
+
+
+@contextlib.contextmanager
+def compile_log():
+    """The names of the programs XLA compiles inside the block (jax.log_compiles)."""
+    compiled = []
+
+    class Handler(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            if msg.startswith("Compiling"):
+                compiled.append(msg.split(" with ")[0])
+
+    handler = Handler()
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield compiled
+    finally:
+        logger.removeHandler(handler)
+
+
+class RoundBall(jr.AbstractSurface):
+    """A ball written from scratch (not jr.Sphere: autodiff geometry, Gauss-Newton
+    inverse) in the paper's two charts, declaring its radius and convexity."""
+
+    r: jax.Array
+
+    @property
+    def num_charts(self):
+        return 2
+
+    def domain(self, i):
+        return ((-math.pi / 2, -math.pi), (math.pi / 2, math.pi))
+
+    def orientation(self, i):
+        return 1 if i == 0 else -1
+
+    def _embed(self, q, i):
+        cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
+        if i == 0:
+            return self.r * jnp.stack([cu * cv, -cu * sv, su])
+        return self.r * jnp.stack([-cu * cv, su, cu * sv])
+
+    @property
+    def sphere_radius(self):
+        return self.r
+
+    @property
+    def strictly_convex(self):
+        return True
+
+
+class Sheet(jr.AbstractSurface):
+    """The plane z = 0 written from scratch, declaring that it is flat."""
+
+    @property
+    def num_charts(self):
+        return 1
+
+    def domain(self, i):
+        return ((-math.inf, -math.inf), (math.inf, math.inf))
+
+    def _embed(self, q, i):
+        return jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
+
+    @property
+    def flat(self):
+        return True
+
+
+class Pebble(jr.AbstractSurface):
+    """An ellipsoid-like user surface that declares only strict convexity."""
+
+    @property
+    def num_charts(self):
+        return 1
+
+    def domain(self, i):
+        return ((-1.5, -3.0), (1.5, 3.0))
+
+    def _embed(self, q, i):
+        cu = jnp.cos(q[0])
+        return jnp.stack([cu * jnp.cos(q[1]), -0.7 * cu * jnp.sin(q[1]), jnp.sin(q[0])])
+
+    @property
+    def strictly_convex(self):
+        return True
+
+
+def test_default_planner_follows_capabilities():
+    """The default planner comes from what the surfaces declare, not their classes:
+    user surfaces declaring `sphere_radius` / `flat` / `strictly_convex` get the
+    built-ins' planners; a surface that declares nothing gets shooting."""
+    user_plane = jr.ParametricSurface(lambda q: jnp.stack([q[0], q[1], 0 * q[0]]))
+    cases = [
+        (jr.Sphere(1.0), jr.Plane(), jr.BallPlanePlanner),
+        (RoundBall(jnp.asarray(1.0)), jr.Plane(), jr.BallPlanePlanner),
+        (jr.Sphere(2.0), Sheet(), jr.BallPlanePlanner),
+        (jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane(), jr.ConvexPlanePlanner),
+        (jr.Ellipsoid(1.0, 0.8, 1.3), Sheet(), jr.ConvexPlanePlanner),
+        (Pebble(), jr.Plane(), jr.ConvexPlanePlanner),
+        (jr.Sphere(1.0), jr.Sphere(2.0), jr.ShootingPlanner),
+        (jr.Torus(2.0, 1.0), jr.Plane(), jr.ShootingPlanner),
+        (jr.Ellipsoid(1.0, 0.8, 1.3), jr.Sphere(3.0), jr.ShootingPlanner),
+        # the same plane, but it does not say it is flat
+        (jr.Sphere(1.0), user_plane, jr.ShootingPlanner),
+    ]
+    for obj1, obj2, expected in cases:
+        got = jr.default_planner(jr.ContactPair(obj1, obj2))
+        assert type(got) is expected, (obj1, obj2, got)
+    with pytest.raises(ValueError, match="jr.Disk"):
+        jr.default_planner(jr.ContactPair(jr.Disk(1.0), jr.Plane()))
+
+
+def test_user_ball_on_user_plane_gets_algorithm_41():
+    """A ball and a plane written from scratch, declaring `sphere_radius` and
+    `flat`, are planned by Algorithm 4.1 to 1e-9, with the same path as jr.Sphere
+    on jr.Plane (and a physically valid roll)."""
+    pair = jr.ContactPair(RoundBall(jnp.asarray(1.0)), Sheet())
+    p0 = jnp.array([0.2, -0.4, 0.1, 0.3, 0.5])
+    pf = jr.Config(jnp.array([0.3, -0.4, 1.0, 2.0, 1.0]), charts=(1, 0))
+    res = jr.plan(pair, p0, pf)
+    assert res.status == "converged", res.message
+    assert float(jr.config_error(pair, res.trajectory.final, pf)) <= 1e-9
+    assert np.abs(res.trajectory.poses[-1] - pair.pose(pf)).max() < 1e-8
+    ref = jr.plan(BALL, p0, pf)
+    assert np.abs(np.asarray(res.trajectory.poses - ref.trajectory.poses)).max() < 1e-8
+    chk = jr.pose_check(pair, res.trajectory, res.corner_ts)
+    assert float(chk.max_slip) < 1e-3 and float(chk.max_spin) < 1e-3
+
+
+def test_planner_options_round_trip():
+    """Keyword options build the default planner's fields; a planner is a hashable,
+    comparable Module; `planner=` and keywords give the same plan."""
+    planner = jr.default_planner(BALL, tol=1e-8, n_save=101, seed=3)
+    assert planner == jr.BallPlanePlanner(tol=1e-8, n_save=101)
+    assert hash(planner) == hash(jr.BallPlanePlanner(tol=np.float64(1e-8), n_save=101))
+    assert (planner.rtol, planner.atol, planner.tol) == (None, None, 1e-8)
+    assert (planner.n_save, planner.max_steps) == (101, 16384)
+    shooting = jr.default_planner(
+        jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)),
+        seed=5,
+        restarts=2,
+        n_vertices=3,
+        rtol=1e-10,
+        atol=1e-11,
+        tol=1e-7,
+        n_save=11,
+        max_steps=99,
+    )
+    assert shooting == jr.ShootingPlanner(
+        rtol=1e-10,
+        atol=1e-11,
+        tol=1e-7,
+        n_save=11,
+        max_steps=99,
+        seed=5,
+        restarts=2,
+        n_vertices=3,
+    )
+    convex = jr.default_planner(
+        jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()), seed=1, n_vertices=9
+    )
+    assert convex == jr.ConvexPlanePlanner(seed=1)
+
+    pf = jnp.array([0.5, 1.0, 2.0, -1.0, 0.3])
+    a = jr.plan(BALL, jnp.zeros(5), pf, n_save=101, tol=1e-8)
+    b = jr.plan(BALL, jnp.zeros(5), pf, planner=planner)
+    c = planner.plan(BALL, jnp.zeros(5), pf)
+    assert a.trajectory.states.shape == (101, 5)
+    for other in (b, c):
+        assert np.array_equal(
+            np.asarray(a.trajectory.states), np.asarray(other.trajectory.states)
+        )
+    assert a.status == "converged" and float(a.error) <= 1e-9
+
+
+def test_planner_errors():
+    pf = jnp.array([0.5, 1.0, 2.0, -1.0, 0.3])
+    ellipsoid = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    with pytest.raises(TypeError, match="unknown keyword arguments"):
+        jr.plan(BALL, jnp.zeros(5), pf, restart=3)
+    with pytest.raises(TypeError, match="go to the planner"):
+        jr.plan(BALL, jnp.zeros(5), pf, planner=jr.BallPlanePlanner(), tol=1e-8)
+    with pytest.raises(TypeError, match="must be a planner"):
+        jr.plan(BALL, jnp.zeros(5), pf, planner="ball")
+    with pytest.raises(ValueError, match="needs a round ball"):
+        jr.plan(ellipsoid, jnp.zeros(5), pf, planner=jr.BallPlanePlanner())
+    with pytest.raises(ValueError, match="needs a strictly convex obj1"):
+        jr.ConvexPlanePlanner().plan(
+            jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)), pf, pf
+        )
+    with pytest.raises(ValueError, match="batched planning is for a ball"):
+        jr.plan_many(ellipsoid, jnp.zeros((2, 5)), jnp.zeros((2, 5)))
+    with pytest.raises(ValueError, match="batched planning is for a ball"):
+        jr.plan_many(
+            BALL, jnp.zeros((2, 5)), jnp.zeros((2, 5)), planner=jr.ShootingPlanner()
+        )
+    for bad in (dict(tol=-1.0), dict(rtol=float("nan")), dict(n_save=1)):
+        with pytest.raises(ValueError, match=list(bad)[0]):
+            jr.BallPlanePlanner(**bad)
+    with pytest.raises(ValueError, match="restarts"):
+        jr.ShootingPlanner(restarts=0)
+    with pytest.raises(ValueError, match="seed"):
+        jr.ConvexPlanePlanner(seed=1.5)
+
+
+def test_second_plan_does_not_compile(ball_batch):
+    """One compiled program serves every plan with the same options and pair
+    structure: other targets, another radius (a traced field), the same options
+    given as a planner, and plan_many of another batch of the same size."""
+    p0s, pfs, _ = ball_batch
+    other = jr.ContactPair(jr.Sphere(1.7), jr.Plane())
+    more0, moref = random_configs(7, p0s.shape[0]), random_configs(8, p0s.shape[0])
+    jr.plan(BALL, p0s[0], pfs[0])
+    with compile_log() as compiled:
+        a = jr.plan(BALL, more0[1], moref[1])
+        b = jr.plan(other, more0[2], moref[2], planner=jr.BallPlanePlanner())
+        c = jr.plan_many(other, more0, moref, n_save=3201)
+        jax.block_until_ready((a.error, b.error, c.error))
+    assert compiled == [], compiled
+    assert float(a.error) <= 1e-9 and float(b.error) <= 1e-9
+    assert float(jnp.max(c.error)) <= 1e-9
+
+
+@pytest.mark.slow
+def test_shooting_planner_on_ball_plane():
+    """The any-pair planner, chosen explicitly for a ball on the plane, reaches the
+    target to its tolerance (independently: chart-free error, end pose, no slip)."""
+    p0 = jnp.array([0.1, 0.2, 0.0, 0.0, 0.3])
+    pf = jnp.array([-0.3, 0.5, 0.8, -0.4, -0.6])
+    planner = jr.ShootingPlanner(n_save=3201)
+    res = jr.plan(BALL, p0, pf, planner=planner)
+    assert res.status == "converged", res.message
+    assert [s.role for s in res.segments] == ["shooting"]
+    assert float(jr.config_error(BALL, res.trajectory.final, pf)) <= 1e-9
+    assert np.abs(res.trajectory.poses[-1] - BALL.pose(pf)).max() < 1e-7
+    chk = jr.pose_check(BALL, res.trajectory, res.corner_ts)
+    assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array
 
-from .._geometry import local_geometry
 from .._misc import safe_norm
 
 HALF_PI = jnp.pi / 2
@@ -150,11 +149,11 @@ def config_from_orientation(pair, R: Array, centre_xy: Array, chart_hint=None):
     """Configuration (coords (5,), charts (2,)) of the ball with orientation `R` whose
     contact point on the plane is `centre_xy`."""
     sphere = pair.obj1
-    radius = sphere.radius.astype(R.dtype)
+    radius = jnp.asarray(sphere.sphere_radius, R.dtype)
     b = contact_body_point(R) * radius
     q0 = sphere.inverse(b, 0)
     chart, q1 = sphere.best_chart(q0, 0)
-    F1 = local_geometry(sphere, q1, chart).frame
+    F1 = sphere.frame(q1, chart).frame
     Qm = (R @ F1).T  # F2 = I for the plane
     psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
     coords = jnp.concatenate([q1, centre_xy, psi[None]])

@@ -11,7 +11,6 @@ import optimistix as optx
 from jaxtyping import Array
 
 from .._contact import Config
-from .._geometry import local_geometry
 from .._misc import safe_norm, wrap_angle
 from . import _ball as B
 
@@ -31,7 +30,7 @@ GRID = 64  # even: s = 0 (where the family degenerates) is not a grid point
 def _psi_in_chart(sphere, R: Array, q1: Array, chart1) -> Array:
     """psi of orientation `R` measured against obj1's frame in (q1, chart1) (plane
     frame F2 = I)."""
-    F1 = local_geometry(sphere, q1, chart1).frame
+    F1 = sphere.frame(q1, chart1).frame
     Qm = (R @ F1).T
     return jnp.arctan2(-Qm[0, 1], Qm[0, 0])
 
@@ -59,13 +58,16 @@ def holonomy_search(delta: Array, radius: Array) -> Array:
 def ball_plan_polylines(pair, p0: Config, pf: Config):
     """The plane polylines of Algorithm 4.1 for a ball on the plane.
 
-    Returns `(vertices, predicted, ok)`: the whole path as one plane polyline
-    (V, 2) with V = 22 (Step 1: 2; Step 2: three polygons of 5; Step 3: 9, sharing end
-    points), the configuration predicted by the closed-form roll, and whether the
-    closed-form end matches pf to 1e-12 (sanity)."""
+    `pair.obj1` is a round ball centred at its body origin (`sphere_radius`, in any
+    atlas with outward normals: only its `embed`, `inverse`, `best_chart` and frame
+    are used), `pair.obj2` the plane z = 0 in its isometric chart (`flat`).
+
+    Returns `(vertices, predicted)`: the whole path as one plane polyline (V, 2)
+    with V = 22 (Step 1: 2; Step 2: three polygons of 5; Step 3: 9, sharing end
+    points) and the configuration predicted by the closed-form roll."""
     sphere = pair.obj1
     dtype = p0.coords.dtype
-    radius = sphere.radius.astype(dtype)
+    radius = jnp.asarray(sphere.sphere_radius, dtype)
     R = pair.pose(p0, check=False)[:3, :3]
     a, b = p0.u2, pf.u2
 
@@ -110,11 +112,13 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     return vertices, Config(coords, charts)
 
 
-def split_vertices(vertices: Array):
-    """Split the 22 vertices back into the (role, polyline) pieces of LAYOUT."""
+def split_vertices(vertices: Array, layout=LAYOUT):
+    """Split a plan's vertices back into its (role, polyline) pieces: `layout` is
+    `((role, vertex count), ...)`, each piece sharing its first vertex with the
+    previous one's last (default: Algorithm 4.1's 22 vertices, LAYOUT)."""
     pieces = []
     start = 0
-    for role, n in LAYOUT:
+    for role, n in layout:
         pieces.append((role, vertices[start : start + n]))
         start += n - 1
     return pieces

@@ -1,0 +1,169 @@
+"""Polyline refinement through the lift: the search machinery of the convex-on-plane
+and shooting planners (MATH.md section 7, Step 3's "lift many candidates, keep the
+best, refine").
+
+A candidate is a plane-chart polyline on obj2; its free vertices are refined by
+Levenberg-Marquardt (optimistix) through `jr.lift` until the lift ends at the target,
+a batch of candidates per vmapped call. Every program here is a module-level
+`eqx.filter_jit` whose options are static arguments, so it compiles once per pair
+structure and options (a pair's array fields, e.g. an ellipsoid's axes, are traced).
+"""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array
+
+from .._contact import Config, ContactPair
+from .._curves import Polyline
+from .._lift import lift
+from .._misc import rotation_residual, safe_norm
+from .._results import RESULTS
+from .._surface import Plane, Sphere
+from ._ball_plan import ball_plan_polylines
+
+# A candidate polyline needs tens of steps per segment; one that needs thousands
+# (grazing a chart's pole) is a bad candidate, and letting it run to the final
+# lift's budget made some plans take minutes.
+REFINE_MAX_STEPS = 1024
+
+
+def pose_residual(pair, p, pf_point, pf_rot):
+    """Smooth chart-free residual (7,): obj1's contact point minus the target's (in
+    obj1's body frame), the skew part of the relative rotation `D = R R_f^T` and
+    `(tr D - 3) / 2`. Zero exactly at the target (the skew part alone would also
+    vanish at rotations by pi)."""
+    _, c1, _, _ = pair.contact_frames(p)
+    w = rotation_residual(pair.pose(p, check=False)[:3, :3], pf_rot)
+    return jnp.concatenate([c1 - pf_point, w])
+
+
+def refine_polyline(
+    pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter, forward=False
+):
+    """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
+    polyline on obj2, through `jr.lift`, so that the lift ends at `pf`. Returns the
+    refined vertices and the final residual norm."""
+    _, pf_point, _, _ = pair.contact_frames(pf)
+    pf_rot = pair.pose(pf, check=False)[:3, :3]
+
+    def residual(x, args):
+        v = vertices.at[free].set(x.reshape(-1, 2))
+        traj = lift(
+            pair,
+            p0,
+            Polyline(v),
+            on="obj2",
+            rtol=rtol,
+            atol=atol,
+            n_save=2,
+            max_steps=max_steps,
+            adjoint=diffrax.ForwardMode() if forward else None,
+            throw=False,
+        )
+        r = pose_residual(pair, traj.final, pf_point, pf_rot)
+        # A failed lift (max steps, left every chart) is far from any solution.
+        return jnp.where(traj.result == RESULTS.successful, r, 1e3)
+
+    x0 = vertices[free].reshape(-1)
+    sol = optx.least_squares(
+        residual,
+        optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
+        x0,
+        # Forward-mode Jacobians for few parameters (shooting's 8, against 7
+        # residuals: a little cheaper than 7 reverse passes through the lift and
+        # no checkpointing), reverse mode for the convex planner's 38.
+        options=dict(jac="fwd" if forward else "bwd"),
+        max_steps=n_iter,
+        throw=False,
+    )
+    v = vertices.at[free].set(sol.value.reshape(-1, 2))
+    return v, safe_norm(residual(sol.value, None))
+
+
+@eqx.filter_jit
+def refine_batch(
+    pair: ContactPair,
+    p0: Config,
+    pf: Config,
+    candidates: Array,
+    free: tuple[int, ...],
+    n_iter: int,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+):
+    """`refine_polyline` vmapped over candidate polylines (C, V, 2); the Python
+    scalars and `free` are static. Returns refined vertices (C, V, 2) and residual
+    norms (C,)."""
+    refine_opts = dict(
+        rtol=rtol * 100,
+        atol=atol * 100,
+        max_steps=min(max_steps, REFINE_MAX_STEPS),
+        n_iter=n_iter,
+        forward=2 * len(free) <= 12,
+    )
+    free_idx = jnp.asarray(free)
+    return jax.vmap(
+        lambda v: refine_polyline(pair, p0, pf, v, free_idx, **refine_opts)
+    )(candidates)
+
+
+def search_rounds(
+    pair, p0, pf, make_candidates, free, *, rounds, n_iter, rtol, atol, max_steps, tol
+):
+    """Refine batches of candidates (`make_candidates(k)` for round k, one vmapped
+    call per round) until one reaches the target to `tol / 100`: returns the best
+    vertices and its residual norm."""
+    free = tuple(int(i) for i in free)
+    best_v, best_r = None, np.inf
+    for k in range(rounds):
+        vs, res = refine_batch(
+            pair, p0, pf, make_candidates(k), free, n_iter, rtol, atol, max_steps
+        )
+        res = np.where(np.isfinite(np.asarray(res)), np.asarray(res), np.inf)
+        i = int(np.argmin(res))
+        if res[i] < best_r:
+            best_v, best_r = vs[i], float(res[i])
+        if best_r <= tol * 1e-2:
+            break
+    return best_v, best_r
+
+
+@eqx.filter_jit
+def equivalent_ball_candidates(pair, p0, pf, radii):
+    """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
+    to each ball through the direction of obj1's outward normal (a strictly convex
+    obj1's Gauss map is one to one). Shape (R, 22, 2)."""
+    obj1 = pair.obj1
+
+    def candidate(radius):
+        ball = ContactPair(Sphere(radius), Plane())
+
+        def on_ball(p):
+            g = obj1.frame(p.u1, p.chart1)
+            sph = ball.obj1
+            c, q = sph.best_chart(sph.inverse(g.normal * radius, 0), 0)
+            G1 = sph.frame(q, c).frame
+            # keep the angle between obj1's x axis and the plane's x axis
+            ang = jnp.arctan2(jnp.dot(g.x, G1[:, 1]), jnp.dot(g.x, G1[:, 0]))
+            coords = jnp.concatenate([q, p.u2, (p.psi - ang)[None]])
+            return Config(coords, jnp.stack([c, p.charts[1]]))
+
+        v, _ = ball_plan_polylines(ball, on_ball(p0), on_ball(pf))
+        return v
+
+    return jax.vmap(candidate)(radii)
+
+
+@eqx.filter_jit
+def middle_radius(pair, p0, pf):
+    """`2 / (|H(p0)| + |H(pf)|)`, H obj1's mean curvature at the two contact points:
+    the radius of the ball whose plan starts the convex planner's search."""
+    obj1 = pair.obj1
+    k0 = obj1.local_geometry(p0.u1, p0.chart1).mean_curvature
+    kf = obj1.local_geometry(pf.u1, pf.chart1).mean_curvature
+    return 2.0 / (jnp.abs(k0) + jnp.abs(kf))
