@@ -36,7 +36,12 @@ from ._rank import (
     sample_configs as sample_configs,
 )
 from ._reach import Reachability as Reachability, reachability as reachability
-from ._results import RESULTS as RESULTS
+from ._results import (
+    RESULTS as RESULTS,
+    result_from_name as result_from_name,
+    result_message as result_message,
+    result_name as result_name,
+)
 from ._surface import (
     AbstractSurface as AbstractSurface,
     Atlas as Atlas,

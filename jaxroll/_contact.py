@@ -17,6 +17,7 @@ from jaxtyping import Array, ArrayLike, Int
 from ._custom_types import Pose, State
 from ._geometry import Geometry, geometry_status, local_geometry, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
+from ._results import error_if, status_result
 from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
 
 
@@ -136,21 +137,6 @@ def relative_curvature_tolerance(dtype) -> float:
     return 1e3 * eps(dtype)
 
 
-_PAIR_MESSAGES = (
-    "",
-    "ContactPair: the configuration (or a surface parameter) contains NaN or inf.",
-    "ContactPair: a contact point is outside the domain of its chart (or a chart "
-    "index is out of range); move it to another chart (surface.best_chart) or check "
-    "the configuration.",
-    "ContactPair: a chart is singular at the contact point (f_u x f_v = 0, e.g. a "
-    "pole of the sphere's chart 0, or the chart function is NaN/inf there); express "
-    "the point in another chart.",
-    "ContactPair: the relative curvature K1 + K2~ is singular (conforming contact, "
-    "e.g. a ball in a spherical cup of the same radius, or two planes): the rolling "
-    "equations are undefined. Use surfaces whose relative curvature is invertible.",
-)
-
-
 class ContactPair(eqx.Module):
     """Two bodies in contact: `obj1` rolls on `obj2`.
 
@@ -212,7 +198,9 @@ class ContactPair(eqx.Module):
 
     def status(self, p) -> Array:
         """Integer status of a configuration: 0 ok, 1 non-finite, 2 outside a chart,
-        3 singular chart, 4 singular relative curvature (see `jr.RESULTS`)."""
+        3 singular chart, 4 singular relative curvature: `jr.RESULTS.nonfinite_input`,
+        `outside_domain`, `chart_singular`, `relative_curvature_singular`, whose
+        messages the checked methods raise with."""
         p = self.config(p)
         if self.is_disk:
             fin = jnp.all(jnp.isfinite(p.coords)) & parameters_finite(self)
@@ -229,7 +217,7 @@ class ContactPair(eqx.Module):
 
     def _checked(self, p: Config, x):
         status = self.status(p)
-        return eqx.branched_error_if(x, status != 0, status, _PAIR_MESSAGES)
+        return error_if(x, status != 0, status_result(status), "ContactPair: ")
 
     def relative_curvature(self, p, *, check: bool = True) -> Array:
         """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (MATH.md section 2). Shape (2, 2).
@@ -241,7 +229,7 @@ class ContactPair(eqx.Module):
         if check:
             status = self.status(p)
             bad = (status != 0) & (status != 4)
-            out = eqx.branched_error_if(out, bad, status, _PAIR_MESSAGES)
+            out = error_if(out, bad, status_result(status), "ContactPair: ")
         return out
 
     # ------------------------------------------------------------ rolling fields

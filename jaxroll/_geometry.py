@@ -16,6 +16,7 @@ from jaxtyping import Array
 
 from ._custom_types import ChartIndex, Coords
 from ._misc import as_float, eps, inv2, safe_norm
+from ._results import error_if, status_result
 from ._surface import AbstractSurface, _check_chart, _check_q
 
 
@@ -168,7 +169,8 @@ def parameters_finite(tree) -> Array:
 
 
 def geometry_status(surface, q, chart, geom: Geometry) -> Array:
-    """0 ok, 1 non-finite input, 2 outside the chart's domain, 3 singular chart."""
+    """0 ok, 1 non-finite input, 2 outside the chart's domain, 3 singular chart (the
+    codes of `ContactPair.status`; `status_result` gives the `jr.RESULTS` item)."""
     finite = jnp.all(jnp.isfinite(q)) & parameters_finite(surface)
     inside = surface.in_domain(q, chart)
     # A degenerate f_u x f_v is reported before the domain test: a sphere's pole lies
@@ -180,19 +182,6 @@ def geometry_status(surface, q, chart, geom: Geometry) -> Array:
     status = jnp.where(degenerate, 3, status)
     status = jnp.where(~finite, 1, status)
     return status.astype(jnp.int32)
-
-
-_GEOMETRY_MESSAGES = (
-    "",
-    "geometry: the chart coordinates q (or the surface's parameters) contain NaN or "
-    "inf.",
-    "geometry: q is outside the domain of its chart (see surface.domain(chart)), "
-    "or the chart index is out of range; use surface.best_chart(q, chart) or "
-    "another chart of the atlas.",
-    "geometry: the chart is singular at q (f_u x f_v = 0, e.g. a pole of the "
-    "sphere's chart 0, or the chart function is NaN/inf there); use another chart "
-    "of the atlas (surface.best_chart).",
-)
 
 
 def geometry(
@@ -221,5 +210,5 @@ def geometry(
     geom = local_geometry(surface, q, chart)
     if check:
         status = geometry_status(surface, q, chart, geom)
-        geom = eqx.branched_error_if(geom, status != 0, status, _GEOMETRY_MESSAGES)
+        geom = error_if(geom, status != 0, status_result(status), "geometry: ")
     return geom

@@ -3,7 +3,6 @@ Proposition 4.2; MATH.md section 6)."""
 
 from typing import Any, Literal
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,8 +11,8 @@ from ._contact import ContactPair, as_config
 from ._curves import as_curve
 from ._geometry import geometry_status, local_geometry
 from ._lift import lift, rechart
-from ._misc import as_float, det2
-from ._results import RESULTS
+from ._misc import as_float, det2, safe_norm
+from ._results import RESULTS, error_if, status_result
 from ._surface import AbstractSurface, _check_chart
 
 __all__ = ["curvature_integral", "holonomy"]
@@ -41,17 +40,36 @@ def holonomy(
     outside their own body; two equal balls give 0). When the trace is not closed,
     `delta psi` compares frames at different points of obj2 and is chart dependent.
 
-    Extra keyword arguments go to `jr.lift` (tolerances, `throw`, ...). With
-    `throw=False` a failed lift gives NaN.
+    The loop must close on its body: its points at `t = 0` and `t = 1` (in R^3) agree
+    to `curve_tol` (as `jr.lift`'s start check), else `jr.RESULTS.not_closed`.
+
+    Extra keyword arguments go to `jr.lift` (tolerances, ...). `throw=True`
+    (default) raises, also under `jit`, for an open loop or a failed lift, with the
+    code's message; with `throw=False` these give NaN.
 
     **Example:** `jr.holonomy(jr.ContactPair(jr.Sphere(), jr.Plane()), p0, loop)`.
     """
     p0 = as_config(p0, 5)
+    loop = as_curve(loop)
+    throw = lift_options.pop("throw", True)
     lift_options.setdefault("n_save", 1)
-    traj = lift(pair, p0, loop, on, **lift_options)
+    traj = lift(pair, p0, loop, on, throw=False, **lift_options)
     end = rechart(pair, traj.final, p0.charts)
     dpsi = end.psi - p0.psi
-    return jnp.where(traj.result == RESULTS.successful, dpsi, jnp.nan)
+
+    dtype = p0.coords.dtype
+    body, chart = (pair.obj1, p0.chart1) if on == "obj1" else (pair.obj2, p0.chart2)
+    x0 = loop.point(body, chart, jnp.zeros((), dtype))
+    x1 = loop.point(body, chart, jnp.ones((), dtype))
+    tol = lift_options.get("curve_tol")
+    if tol is None:
+        tol = 1e-8 if dtype == jnp.float64 else 1e-4
+    closed = safe_norm(x1 - x0) <= tol * (1.0 + safe_norm(x0))
+    ok = traj.result == RESULTS.successful
+    result = RESULTS.where(ok & ~closed, RESULTS.not_closed, traj.result)
+    if throw:
+        dpsi = error_if(dpsi, result != RESULTS.successful, result, "holonomy: ")
+    return jnp.where(result == RESULTS.successful, dpsi, jnp.nan)
 
 
 def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -139,15 +157,8 @@ def curvature_integral(
         1,
         jnp.where(jnp.any(status == 2), 2, jnp.where(jnp.any(status == 3), 3, 0)),
     )
-    return eqx.branched_error_if(out, code != 0, code, _INTEGRAL_MESSAGES)
-
-
-_INTEGRAL_MESSAGES = (
-    "",
-    "curvature_integral: the loop, `center` or the surface's parameters contain NaN "
-    "or inf.",
-    "curvature_integral: the region swept from `center` to the loop leaves the "
-    "domain of the chart; use a loop (and center) inside one chart.",
-    "curvature_integral: the chart is singular inside the region (e.g. a pole of the "
-    "sphere's chart 0); express the loop in a chart that is regular over its region.",
-)
+    prefix = (
+        "curvature_integral: at a quadrature node of the region swept from `center` "
+        "to the loop (the region must lie in one chart, regular throughout): "
+    )
+    return error_if(out, code != 0, status_result(code), prefix)

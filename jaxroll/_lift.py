@@ -33,7 +33,7 @@ from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
 from ._geometry import local_geometry, singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
-from ._results import RESULTS
+from ._results import RESULTS, result_message
 from ._surface import AbstractSurface, Plane, Sphere
 from ._types import Trajectory
 
@@ -680,15 +680,13 @@ def lift(
         x[:-1] for x in (states, charts, poses, omega, length)
     )
 
-    # Result codes, most specific first.
-    dres = sol.result
-    res = RESULTS.successful
-    not_ok = dres != diffrax.RESULTS.successful
-    res = RESULTS.where(not_ok, RESULTS.chart_singular, res)
-    res = RESULTS.where(
-        dres == diffrax.RESULTS.max_steps_reached, RESULTS.max_steps, res
-    )
-    res = RESULTS.where(dres == diffrax.RESULTS.breakdown, RESULTS.outside_domain, res)
+    # Result codes: each `where` overrides those above it. diffrax's codes are
+    # promoted and keep their meaning, except the two with a jaxroll reading (see
+    # `jr.RESULTS`): the step budget, and `breakdown`, by which `_ChartSwitching`
+    # says "left every chart".
+    res = RESULTS.promote(sol.result)
+    res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
+    res = RESULTS.where(res == RESULTS.breakdown, RESULTS.outside_domain, res)
     nonfinite_out = ~(
         jnp.all(jnp.isfinite(states))
         & jnp.all(jnp.isfinite(poses))
@@ -931,17 +929,13 @@ def lift_many(
         bool(balance and B > chunk_size),
         B,
     )
-    if throw and not isinstance(traj.result._value, jax.core.Tracer):
-        codes = np.asarray(traj.result._value)
-        bad = np.nonzero(codes != RESULTS.successful._value)[0]
+    ok = traj.result == RESULTS.successful
+    if throw and not isinstance(ok, jax.core.Tracer):
+        bad = np.flatnonzero(~np.asarray(ok))
         if bad.size:
             raise RuntimeError(
                 f"lift_many: {bad.size} of {B} lifts failed (first: index {bad[0]}): "
-                f"{_message(int(codes[bad[0]]))} Pass throw=False to get per-element "
-                "result codes."
+                f"{result_message(traj.result)[bad[0]]} Pass throw=False to get "
+                "per-element result codes (jr.result_name(traj.result))."
             )
     return traj
-
-
-def _message(code: int) -> str:
-    return RESULTS._index_to_message[code]

@@ -15,24 +15,10 @@ from ._brackets import _frame_function, _hall_indices, hall_basis, singular_valu
 from ._contact import Config, ContactPair
 from ._geometry import local_geometry
 from ._misc import eps
-from ._results import RESULTS
+from ._results import RESULTS, status_result
 from ._surface import AbstractSurface
 
 # --------------------------------------------------------------- growth vector
-
-
-def _status_result(status: Array) -> RESULTS:
-    """`ContactPair.status` code -> `jr.RESULTS`."""
-    items = (
-        RESULTS.nonfinite_input,
-        RESULTS.outside_domain,
-        RESULTS.chart_singular,
-        RESULTS.relative_curvature_singular,
-    )
-    result = RESULTS.successful
-    for code, item in enumerate(items, start=1):
-        result = RESULTS.where(status == code, item, result)
-    return result
 
 
 def default_rtol(dtype) -> float:
@@ -193,7 +179,7 @@ def growth_vector(
             static[0], cfg.coords, static[1], depth, rtol_
         )
         status = pair.status(cfg)
-    result = _status_result(status)
+    result = status_result(status)
     if throw:
         ranks = result.error_if(ranks, result != RESULTS.successful)
     words = hall_basis(2, depth)

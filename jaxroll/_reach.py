@@ -14,7 +14,7 @@ from ._brackets import _frame_function, hall_basis, word_str
 from ._contact import Config, ContactPair
 from ._misc import safe_norm, wrap_angle
 from ._rank import _broadcast_pair, _evaluate, _pair_fields, _static_pair, default_rtol
-from ._results import RESULTS
+from ._results import RESULTS, result_message, status_result
 
 # ------------------------------------------------------------------ reachability
 
@@ -112,9 +112,10 @@ def reachability(
         pairs, coords, charts, int(depth), rtol_
     )
     if np.any(status != 0):
+        which = int(np.flatnonzero(np.asarray(status) != 0)[0])
         raise ValueError(
-            "reachable: the start or the target is not a valid configuration "
-            f"(status codes {tuple(int(s) for s in status)}; see jr.RESULTS)."
+            f"reachable: {('the start p0', 'the target pf')[which]} is not a valid "
+            f"configuration: {result_message(status_result(status[which]))}"
         )
     rank = int(ranks[0, -1])
     words = hall_basis(2, int(depth))

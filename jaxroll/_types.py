@@ -20,7 +20,7 @@ from jaxtyping import Array, Float, Int
 
 from ._contact import Config
 from ._curves import Polyline
-from ._results import RESULTS
+from ._results import RESULTS, result_from_name, result_message, result_name
 
 
 class Trajectory(eqx.Module):
@@ -39,7 +39,9 @@ class Trajectory(eqx.Module):
       on both bodies).
     - `final_state` (5,), `final_charts` (2,): the configuration at `t = 1`.
     - `result`: a `jr.RESULTS` code. Rows after a failure are `inf` (as in diffrax);
-      all outputs are NaN for non-finite inputs.
+      all outputs are NaN for non-finite inputs. Per element of a batch:
+      `traj.result == jr.RESULTS.successful` (a boolean array, also under `jit`),
+      `jr.result_name(traj.result)`, `jr.result_message(traj.result)`.
     - `num_steps`: solver steps taken (accepted and rejected).
     """
 
@@ -88,7 +90,8 @@ class Plan(eqx.Module):
     """A rolling path from `p0` to `pf` (the result of `jr.plan`).
 
     - `result`: a `jr.RESULTS` code; `status` reads it as "converged",
-      "unreachable" or "failed", `message` says why.
+      "unreachable" or "failed", `message` says why (for a batch from `jr.plan_many`:
+      NumPy arrays of `str`, one per plan).
     - `error`: `config_error(pair, trajectory end, pf)` (chart-aware, psi mod 2 pi).
     - `trajectory`: the `jr.Trajectory` of the whole path, densely sampled.
     - `segments`: the curves used, in order, each a `Segment` with its role.
@@ -106,20 +109,23 @@ class Plan(eqx.Module):
     detail: str = eqx.field(static=True, default="")
 
     @property
-    def status(self) -> str:
-        if self.result == RESULTS.successful:
-            return "converged"
-        if self.result == RESULTS.unreachable:
-            return "unreachable"
-        return "failed"
+    def status(self) -> str | np.ndarray:
+        """ "converged", "unreachable" or "failed"; an array of them for a batch."""
+        name = np.asarray(result_name(self.result))
+        out = np.where(
+            name == "successful",
+            "converged",
+            np.where(name == "unreachable", "unreachable", "failed"),
+        )
+        return str(out) if out.ndim == 0 else out
 
     @property
-    def message(self) -> str:
-        if self.result == RESULTS.successful:
-            base = "converged"
-        else:
-            base = RESULTS[self.result]
-        return f"{base} {self.detail}".strip()
+    def message(self) -> str | np.ndarray:
+        """ "converged" or the code's message, then `detail`; per plan for a batch."""
+        message = np.asarray(result_message(self.result))
+        base = np.where(message == "", "converged", message)
+        out = np.vectorize(lambda b: f"{b} {self.detail}".strip(), otypes=[str])(base)
+        return str(out) if out.ndim == 0 else out
 
     @property
     def inputs(self) -> Array:
@@ -165,24 +171,6 @@ class Plan(eqx.Module):
 # ------------------------------------------------------------------ plan files
 
 FORMAT = "jaxroll-plan/1"
-_RESULT_NAMES = [
-    "successful",
-    "max_steps",
-    "chart_singular",
-    "outside_domain",
-    "relative_curvature_singular",
-    "nonfinite_input",
-    "no_convergence",
-    "unreachable",
-]
-
-
-def _result_name(result) -> str:
-    for name in _RESULT_NAMES:
-        if bool(result == getattr(RESULTS, name)):
-            return name
-    # codes from diffrax/optimistix that a lift may pass through
-    return "no_convergence"
 
 
 def _segment_record(seg: Segment) -> dict:
@@ -204,7 +192,7 @@ def plan_record(plan: Plan) -> dict:
         "format": FORMAT,
         "status": plan.status,
         "message": plan.message,
-        "result": _result_name(plan.result),
+        "result": result_name(plan.result),
         "error": float(plan.error),
         "length": float(plan.length),
         "p0": {
@@ -255,6 +243,10 @@ def _from_record(rec: dict) -> Plan:
             f"load_plan: not a jaxroll plan file (format {rec.get('format')!r}, "
             f"expected {FORMAT!r})."
         )
+    try:
+        result = result_from_name(rec["result"])
+    except ValueError as e:
+        raise ValueError(f"load_plan: {e}") from None
     t = rec["trajectory"]
     states = jnp.asarray(t["states"])
     charts = jnp.asarray(t["charts"], jnp.int32)
@@ -269,7 +261,7 @@ def _from_record(rec: dict) -> Plan:
         final_state=states[-1],
         final_charts=charts[-1],
         final_length=length[-1],
-        result=getattr(RESULTS, rec["result"]),
+        result=result,
         num_steps=jnp.asarray(t.get("num_steps", 0)),
     )
     segments = tuple(
@@ -277,7 +269,7 @@ def _from_record(rec: dict) -> Plan:
         for s in rec["segments"]
     )
     return Plan(
-        result=getattr(RESULTS, rec["result"]),
+        result=result,
         error=jnp.asarray(rec["error"]),
         trajectory=traj,
         segments=segments,

@@ -622,7 +622,7 @@ def test_configuration_errors():
         (
             jnp.array([PI / 2, 0.2, 0.1, 0.4, 0.5]),
             3,
-            "chart is singular at the contact",
+            "chart is singular at the point",
         ),
         (jnp.array([0.3, 0.2, 0.1, 4.0, 0.5]), 2, "outside the domain of its chart"),
         (jnp.array([0.3, 0.2, 0.1, 0.4, jnp.nan]), 1, "contains NaN or inf"),
@@ -634,7 +634,7 @@ def test_configuration_errors():
         with pytest.raises(ERRORS, match=message):
             jax.block_until_ready(checked(p))
     # Eagerly too (one case: eager evaluation is slow).
-    with pytest.raises(ERRORS, match="chart is singular at the contact"):
+    with pytest.raises(ERRORS, match="chart is singular at the point"):
         pair.rolling_fields(cases[0][0])
     with pytest.raises(ERRORS, match=r"normal slip v\[2\] must be 0"):
         pair.velocity(jnp.zeros(5), jnp.zeros(3), jnp.array([0.0, 0.0, 0.1]))

@@ -77,10 +77,7 @@ def ball_plane_fields(q):
 
 def code(result) -> str:
     """The name of a RESULTS item."""
-    for name in RESULTS_ITEMS:
-        if bool(result == getattr(jr.RESULTS, name)):
-            return name
-    raise AssertionError(f"unknown result {result}")
+    return jr.result_name(result)
 
 
 RESULTS_ITEMS = {
@@ -94,6 +91,7 @@ RESULTS_ITEMS = {
     "no_convergence": ("did not converge", "Raise the iteration budget"),
     "unreachable": ("not on the leaf", "Pick a target"),
     "curve_mismatch": ("does not start at p0", "Build the curve from p0"),
+    "not_closed": ("does not close on its body", "Close the loop", "jr.lift"),
 }
 
 
@@ -109,6 +107,36 @@ def test_one_result_scheme_with_actionable_messages():
         for w in words:
             assert w in message, (name, w, message)
         assert message.endswith("."), name
+
+
+def test_results_extend_diffrax_and_optimistix():
+    """Solver codes promote into `jr.RESULTS` with their own name and message; every
+    code has one name, read per element for a batch."""
+    import diffrax
+    import optimistix as optx
+
+    for parent, name in (
+        (diffrax.RESULTS, "dt_min_reached"),
+        (diffrax.RESULTS, "max_steps_reached"),
+        (optx.RESULTS, "nonlinear_max_steps_reached"),
+    ):
+        item = jr.RESULTS.promote(getattr(parent, name))
+        assert item == getattr(jr.RESULTS, name)
+        assert jr.result_name(item) == name
+        assert jr.result_message(item) == parent[getattr(parent, name)] != ""
+        assert jr.result_name(getattr(parent, name)) == name  # promoted on reading
+    names = [jr.result_name(jr.result_from_name(n)) for n in RESULTS_ITEMS]
+    assert names == list(RESULTS_ITEMS)
+    batch = jr.result_from_name(np.array([["unreachable", "successful"]] * 3))
+    assert jr.result_name(batch).shape == (3, 2)
+    np.testing.assert_array_equal(
+        np.asarray(batch == jr.RESULTS.unreachable), [[True, False]] * 3
+    )
+    assert jr.result_message(batch)[1, 0] == jr.RESULTS[jr.RESULTS.unreachable]
+    with pytest.raises(ValueError, match="unknown result code.*'no_such_code'"):
+        jr.result_from_name("no_such_code")
+    with pytest.raises(TypeError, match="the result is traced"):
+        jax.jit(lambda r: len(jr.result_name(r)))(jr.RESULTS.successful)
 
 
 # -------------------------------------------------- non-positive radii, axes
@@ -184,7 +212,7 @@ def test_traced_nan_parameter_is_nonfinite_input():
     fn = eqx.filter_jit(
         lambda r: jr.geometry(jr.Sphere(r), jnp.array([0.3, 0.2])).metric
     )
-    with pytest.raises(RUNTIME, match=r"surface's parameters\) contain NaN or inf"):
+    with pytest.raises(RUNTIME, match=r"a surface's parameters\) contains NaN or inf"):
         jax.block_until_ready(fn(jnp.asarray(jnp.nan)))
 
 
@@ -194,12 +222,12 @@ def test_traced_nan_parameter_is_nonfinite_input():
 @pytest.mark.parametrize(
     ("q", "chart", "message"),
     [
-        ((PI / 2, 0.3), 0, "chart is singular at q"),
-        ((-PI / 2, 0.3), 0, "chart is singular at q"),
+        ((PI / 2, 0.3), 0, "chart is singular at the point"),
+        ((-PI / 2, 0.3), 0, "chart is singular at the point"),
         ((2.0, 0.3), 0, "outside the domain of its chart"),
         ((0.1, -4.0), 1, "outside the domain of its chart"),
-        ((np.nan, 0.3), 0, "contain NaN or inf"),
-        ((0.1, np.inf), 1, "contain NaN or inf"),
+        ((np.nan, 0.3), 0, "contains NaN or inf"),
+        ((0.1, np.inf), 1, "contains NaN or inf"),
     ],
 )
 def test_geometry_value_errors(q, chart, message):
@@ -225,7 +253,7 @@ def test_user_chart_singular_point_and_nan_output():
         (-1.0, -PI),
         (1.0, PI),
     )
-    with pytest.raises(RUNTIME, match="chart is singular at q"):
+    with pytest.raises(RUNTIME, match="chart is singular at the point"):
         jax.block_until_ready(GEOMETRY(cone, jnp.array([0.0, 0.5]), 0))
     # a chart function that is NaN at q is reported, not returned
     sqrt = jr.ParametricSurface(lambda q: jnp.stack([q[0], q[1], jnp.sqrt(q[0] - 1.0)]))
@@ -237,7 +265,7 @@ def test_pair_configuration_errors():
     """Status codes, and the checked methods raise with the code's message."""
     pair = BALL_PLANE
     cases = (
-        (P.at[0].set(PI / 2), 3, "chart is singular at the contact point"),
+        (P.at[0].set(PI / 2), 3, "ContactPair: A chart is singular at the point"),
         (P.at[1].set(4.0), 2, "outside the domain of its chart"),
         (P.at[4].set(jnp.nan), 1, "contains NaN or inf"),
         (P.at[0].set(-jnp.inf), 1, "contains NaN or inf"),
@@ -261,6 +289,7 @@ def test_curvature_integral_region_must_be_regular():
     """A region that leaves the chart (here: past the sphere's poles) or holds a
     singular point would give a finite but wrong integral."""
     ci = CURVATURE_INTEGRAL
+    REGION = r"curvature_integral: at a quadrature node of the region swept .*: "
     # unit sphere, chart disc of radius 0.5: int cos(u) du dv = pi J1(0.5)
     area = float(ci(BALL, curves.Circle(jnp.zeros(2), 0.5)))
     assert abs(area - PI * scipy.special.j1(0.5)) < (1e-9 if FLOAT64 else 1e-4)
@@ -268,14 +297,14 @@ def test_curvature_integral_region_must_be_regular():
         curves.Circle(jnp.zeros(2), 3.0),
         curves.Circle(jnp.array([1.4, 0.0]), 0.3),  # around the pole u = pi/2
     ):
-        with pytest.raises(RUNTIME, match="leaves the domain of the chart"):
+        with pytest.raises(RUNTIME, match=REGION + "A point is outside the domain"):
             jax.block_until_ready(ci(BALL, loop))
     nan_chart = jr.ParametricSurface(
         lambda q: jnp.stack([q[0], q[1], jnp.sqrt(q[0] - 1.0)])
     )
-    with pytest.raises(RUNTIME, match="chart is singular inside the region"):
+    with pytest.raises(RUNTIME, match=REGION + "A chart is singular at the point"):
         jax.block_until_ready(ci(nan_chart, curves.Circle(jnp.zeros(2), 0.3)))
-    with pytest.raises(RUNTIME, match="contain NaN or inf"):
+    with pytest.raises(RUNTIME, match=REGION + "An input .* contains NaN or inf"):
         jax.block_until_ready(ci(BALL, curves.Circle(jnp.array([jnp.nan, 0.0]), 0.3)))
 
 
@@ -873,12 +902,16 @@ def test_lift_many_throw_names_count_and_first_index():
     ):
         jr.lift_many(BALL_PLANE, p0s, batch)
     traj = jr.lift_many(BALL_PLANE, p0s, batch, throw=False)
-    codes = np.asarray(traj.result._value)
-    assert codes[17] == codes[200] == jr.RESULTS.nonfinite_input._value
-    assert codes[40] == jr.RESULTS.curve_mismatch._value
+    codes = jr.result_name(traj.result)
+    assert codes[17] == codes[200] == "nonfinite_input"
+    assert codes[40] == "curve_mismatch"
     ok = np.ones(n, bool)
     ok[[17, 40, 200]] = False
-    assert np.all(codes[ok] == jr.RESULTS.successful._value)
+    assert np.all(codes[ok] == "successful")
+    np.testing.assert_array_equal(np.asarray(traj.result == jr.RESULTS.successful), ok)
+    messages = jr.result_message(traj.result)
+    assert messages[40] == jr.RESULTS[jr.RESULTS.curve_mismatch]
+    assert np.all(messages[ok] == "")
     assert np.all(np.isnan(np.asarray(traj.final_state[17])))
     assert np.all(np.isfinite(np.asarray(traj.final_state[ok])))
 

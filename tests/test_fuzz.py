@@ -247,7 +247,7 @@ FIELDS = eqx.filter_jit(jr.ContactPair.rolling_fields)
 PAIR_MESSAGES = {
     1: "contains NaN or inf",
     2: "outside the domain of its chart",
-    3: "chart is singular at the contact point",
+    3: "chart is singular at the point",
     4: "relative curvature K1 + K2~ is singular",
 }
 
@@ -582,13 +582,13 @@ def test_fuzz_runtime_checks(tally):
         kind = rng.integers(0, 3)
         if kind == 0:
             u[rng.integers(0, 2)] = rng.choice([np.nan, np.inf, -np.inf])
-            words = ("contain NaN or inf",)
+            words = ("contains NaN or inf",)
         elif kind == 1:
             u[0] = rng.choice([-1, 1]) * rng.uniform(PI / 2 + 1e-6, 4.0)
             words = ("outside the domain of its chart",)
         else:
             u[0] = rng.choice([-PI / 2, PI / 2])
-            words = ("chart is singular at q",)
+            words = ("chart is singular at the point",)
         chart = jnp.asarray(int(rng.integers(0, 2)))
         run_case(
             tally,
@@ -620,10 +620,10 @@ def test_fuzz_runtime_checks(tally):
         kind = rng.integers(0, 2)
         if kind == 0:
             centre[rng.integers(0, 2)] = np.nan
-            radius, words = 0.3, ("contain NaN or inf",)
+            radius, words = 0.3, ("contains NaN or inf",)
         else:
             # |u| reaches past the pole u = pi/2 of chart 0
-            radius, words = rng.uniform(1.7, 3.0), ("leaves the domain of the chart",)
+            radius, words = rng.uniform(1.7, 3.0), ("outside the domain of its chart",)
         loop = curves.Circle(jnp.asarray(centre), jnp.asarray(radius))
         run_case(
             tally,

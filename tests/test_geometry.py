@@ -318,10 +318,10 @@ def test_errors_eager_and_jit():
     s = jr.Sphere(1.0)
     jitted = jax.jit(lambda q: jr.geometry(s, q).metric)
     cases = (
-        (jnp.array([PI / 2, 0.3]), "chart is singular at q"),
+        (jnp.array([PI / 2, 0.3]), "chart is singular at the point"),
         (jnp.array([2.0, 0.3]), "outside the domain of its chart"),
         (jnp.array([0.1, -4.0]), "outside the domain of its chart"),
-        (jnp.array([jnp.nan, 0.3]), "contain NaN or inf"),
+        (jnp.array([jnp.nan, 0.3]), "contains NaN or inf"),
     )
     for q, message in cases:
         with pytest.raises(ERRORS, match=message):
@@ -342,7 +342,7 @@ def test_user_chart_singular_point():
         (-1.0, -PI),
         (1.0, PI),
     )
-    with pytest.raises(ERRORS, match="chart is singular at q"):
+    with pytest.raises(ERRORS, match="chart is singular at the point"):
         jr.geometry(cone, jnp.array([0.0, 0.2]))
 
 
