@@ -25,7 +25,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._custom_types import Coords, Point, Scalar
-from ._geometry import chart_jet, local_geometry, parameters_finite
+from ._geometry import chart_jet, geometry, local_geometry, parameters_finite
 from ._misc import as_float, inv2, safe_norm
 from ._surface import AbstractSurface, Plane, Sphere
 
@@ -35,6 +35,7 @@ __all__ = [
     "Circle",
     "FourierLoop",
     "Geodesic",
+    "GeodesicCircle",
     "Polyline",
     "Spline",
     "UserCurve",
@@ -535,3 +536,105 @@ class Geodesic(AbstractCurve):
         g = local_geometry(self.surface, q1, self.chart)
         w = g.metric @ self.derivative(t1)
         return jnp.arctan2(w[1], w[0])
+
+
+# ----------------------------------------------------------------- geodesic circles
+
+
+class GeodesicCircle(AbstractCurve):
+    """The circle of geodesic radius `radius` about `center` (chart coordinates in
+    `chart` of `surface`), traversed once counter-clockwise seen from outside the
+    body (clockwise with `clockwise=True`), starting in the direction `x = f_u/|f_u|`
+    of the Gaussian frame at the centre: the loop of the paper's Proposition 4.2.
+
+    On a round sphere (`surface.sphere_radius` is not None) the circle is exact, in
+    closed form: `rho (cos(r/rho) c + sin(r/rho) (cos a x + sin a y))` with `c` the
+    unit centre and `(x, y)` its Gaussian frame, and `point` is that circle in R^3
+    (so `jr.lift` may follow it into the other chart). On any other surface it is the
+    chart ellipse `center + radius M^-1 (cos a, sin a)` (`M` the metric at the
+    centre, `a` running with the chart's orientation), a geodesic circle to first
+    order in `radius` (exactly one on a flat surface). `closed_form` says which.
+
+    **Example:** on the unit sphere rolling on a plane, `jr.holonomy` of
+    `GeodesicCircle(jr.Sphere(1.0), jnp.zeros(2), 0.5)` (from its start point) is
+    `-enclosed_curvature() = -2 pi (1 - cos 0.5) = -0.769171448`.
+    """
+
+    surface: AbstractSurface
+    center: Float[Array, "2"]
+    radius: Array
+    chart: int = eqx.field(static=True)
+    clockwise: bool = eqx.field(static=True)
+
+    def __init__(
+        self,
+        surface: AbstractSurface,
+        center: ArrayLike,
+        radius,
+        chart: int = 0,
+        clockwise: bool = False,
+    ):
+        if not isinstance(surface, AbstractSurface):
+            raise TypeError(
+                "GeodesicCircle: expected a jaxroll surface, got "
+                f"{type(surface).__name__}."
+            )
+        if not (
+            isinstance(chart, (int, np.integer)) and 0 <= chart < surface.num_charts
+        ):
+            raise ValueError(
+                "GeodesicCircle: `chart` must be a Python int in "
+                f"0..{surface.num_charts - 1}, got {chart!r}."
+            )
+        self.surface = surface
+        self.center = _check_vec2("center", center, "GeodesicCircle")
+        self.radius = _check_scalar("radius", radius, "GeodesicCircle").astype(
+            self.center.dtype
+        )
+        self.chart = int(chart)
+        self.clockwise = bool(clockwise)
+
+    @property
+    def closed_form(self) -> bool:
+        """Whether the curve is the exact circle of a round sphere (static); else it
+        is the first-order chart ellipse."""
+        return self.surface.sphere_radius is not None
+
+    def _angle(self, t: Array) -> Array:
+        return (-1.0 if self.clockwise else 1.0) * 2 * jnp.pi * t
+
+    def point(self, surface, chart, t):
+        t = _scalar_t(t)
+        if not self.closed_form:
+            return surface.embed(self(t), chart)
+        g = geometry(self.surface, self.center, self.chart, check=False)
+        rho = self.surface.sphere_radius.astype(self.center.dtype)
+        a = self._angle(t)
+        d = jnp.cos(a) * g.x + jnp.sin(a) * g.y
+        s = self.radius / rho
+        return jnp.cos(s) * g.point + rho * jnp.sin(s) * d
+
+    def __call__(self, t):
+        t = _scalar_t(t)
+        if self.closed_form:
+            return self.surface.inverse(
+                self.point(self.surface, self.chart, t), self.chart
+            )
+        g = geometry(self.surface, self.center, self.chart, check=False)
+        # counter-clockwise in (u, v) is counter-clockwise seen from outside in a
+        # chart whose f_u x f_v points outward (orientation +1)
+        a = self.surface.orientation(self.chart) * self._angle(t)
+        return self.center + self.radius * (
+            inv2(g.metric) @ jnp.stack([jnp.cos(a), jnp.sin(a)])
+        )
+
+    def enclosed_curvature(self) -> Array | None:
+        """`int_R k dA` over the disk the circle bounds, in closed form:
+        `2 pi (1 - cos(r / rho))` on a round sphere, negative for a clockwise circle
+        (what `jr.curvature_integral(surface, circle, chart)` computes by
+        quadrature); None where no closed form is known."""
+        if not self.closed_form:
+            return None
+        rho = self.surface.sphere_radius.astype(self.center.dtype)
+        value = 2 * jnp.pi * (1 - jnp.cos(self.radius / rho))
+        return -value if self.clockwise else value

@@ -1,5 +1,5 @@
 """Contact curves for `jr.lift`: `jr.curves.Polyline`, `Circle`, `Arc`, `FourierLoop`,
-`Spline`, `Geodesic`, `UserCurve` (any jit-able `t -> q(t)`)."""
+`Spline`, `Geodesic`, `GeodesicCircle`, `UserCurve` (any jit-able `t -> q(t)`)."""
 
 from ._curves import (
     AbstractCurve as AbstractCurve,
@@ -7,6 +7,7 @@ from ._curves import (
     Circle as Circle,
     FourierLoop as FourierLoop,
     Geodesic as Geodesic,
+    GeodesicCircle as GeodesicCircle,
     Polyline as Polyline,
     Spline as Spline,
     UserCurve as UserCurve,

@@ -221,3 +221,69 @@ def test_curves_vmap_over_parameters():
     batch = eqx.filter_vmap(curves.Polyline)(v)
     out = eqx.filter_vmap(lambda c: c(jnp.asarray(0.5)))(batch)
     np.testing.assert_allclose(np.asarray(out), 0.5 * (v[:, 1] + v[:, 2]), atol=TOL)
+
+
+# ----------------------------------------------------------------- geodesic circles
+
+
+@pytest.mark.skipif(not FLOAT64, reason="holonomy tolerances are float64")
+def test_geodesic_circle_holonomy_closed_form():
+    # -2 pi (1 - cos r) on the unit ball (Proposition 4.2) counter-clockwise seen
+    # from outside, +that clockwise, in either chart (chart 1 has orientation -1)
+    ball = jr.Sphere(1.0)
+    pair = jr.ContactPair(ball, jr.Plane())
+    expected = -2 * np.pi * (1 - np.cos(0.5))
+    np.testing.assert_allclose(expected, -0.769171448, atol=1e-9)
+
+    @eqx.filter_jit
+    def run(loop):
+        p0 = jr.Config(
+            jnp.concatenate([loop(jnp.zeros(())), jnp.zeros(3)]), (loop.chart, 0)
+        )
+        dpsi = jr.holonomy(pair, p0, loop, rtol=1e-12, atol=1e-12)
+        return dpsi, jr.curvature_integral(ball, loop, loop.chart)
+
+    center = jnp.asarray([0.3, -0.2])
+    for chart, clockwise, sign in ((0, False, 1.0), (1, True, -1.0)):
+        loop = curves.GeodesicCircle(ball, center, 0.5, chart, clockwise)
+        assert loop.closed_form
+        dpsi, k = run(loop)
+        np.testing.assert_allclose(float(dpsi), sign * expected, atol=1e-9)
+        np.testing.assert_allclose(float(k), -sign * expected, atol=1e-9)
+        np.testing.assert_allclose(
+            float(loop.enclosed_curvature()), -sign * expected, atol=1e-15
+        )
+    # every point at geodesic distance 0.5 from the centre, on a ball of radius 2
+    big = jr.Sphere(2.0)
+    loop = curves.GeodesicCircle(big, center, 0.5, 1)
+    pts = np.asarray(_at_many(loop, jnp.linspace(0, 1, 9)))
+    c = np.asarray(big.embed(center, 1))
+    x = np.asarray(jax.vmap(lambda q: big.embed(q, 1))(jnp.asarray(pts)))
+    np.testing.assert_allclose(2 * np.arccos(x @ c / 4), 0.5, atol=1e-12)
+    np.testing.assert_allclose(pts[0], pts[-1], atol=1e-12)
+
+
+def test_geodesic_circle_is_the_chart_ellipse_elsewhere():
+    # on the plane (M = I) the chart circle; on an ellipsoid q0 + r M^-1 (cos, sin)
+    plane = curves.GeodesicCircle(jr.Plane(), [0.5, 1.0], 0.3)
+    assert not plane.closed_form and plane.enclosed_curvature() is None
+    ts = jnp.linspace(0, 1, 7)
+    np.testing.assert_allclose(
+        _at_many(plane, ts), _at_many(curves.Circle([0.5, 1.0], 0.3), ts), atol=TOL
+    )
+    e = jr.Ellipsoid(1.0, 2.0, 3.0)
+    q0 = jnp.asarray([0.2, 0.1])
+    loop = curves.GeodesicCircle(e, q0, 1e-4, clockwise=True)
+
+    @eqx.filter_jit
+    def motion(loop, t):
+        x = lambda t: e.embed(loop(t), 0)
+        return jax.jacfwd(x)(t), jax.jacfwd(jax.jacfwd(x))(t)
+
+    v, a = (np.asarray(x) for x in motion(loop, jnp.asarray(0.3)))
+    # to first order the chart velocity maps to a speed of 2 pi r in R^3
+    np.testing.assert_allclose(np.linalg.norm(v), 2 * np.pi * 1e-4, rtol=1e-3)
+    # clockwise seen from outside: the velocity turns negatively about the outward
+    # normal
+    n = np.asarray(jr.geometry(e, q0).normal)
+    assert np.dot(np.cross(v, a), n) < 0
