@@ -475,10 +475,10 @@ def test_entry_point_error_is_one_line(tmp_path):
     assert proc.stdout == ""
 
 
-def test_demo_writes_png_and_plan(tmp_path, request):
-    # The persistent compilation cache lives in pytest's cache folder, so later runs
-    # of the suite start warm.
-    cache = request.config.cache.mkdir("jaxroll-jax-cache")
+def test_demo_writes_png_and_plan(tmp_path):
+    # The command's own compilation cache (as `jaxroll demo` uses it), so later runs
+    # of the suite start warm without pytest's cache plugin.
+    cache = _cli.cache_dir() or tmp_path / "cache"
     proc = subprocess.run(
         [sys.executable, "-m", "jaxroll", "demo"],
         capture_output=True,

@@ -7,12 +7,15 @@ in a silent NaN, a silently accepted bad input, or a hang.
 Cheap by construction: value-level cases are batched through vmapped code paths
 (`pair.status`, `jr.lift_many(throw=False)`) and counted by code; trace-time cases
 run in-process; runtime checks under jit reuse one compiled function per kind. The
-summary is printed (see `pytest -s`) and written to `bench/results/fuzz.json`.
+summary is printed (see `pytest -s`) and written as JSON to the test's temporary
+folder, or to `$JAXROLL_FUZZ_SUMMARY` (`bench/bench_fuzz.py` sets it to
+`bench/results/fuzz.json`; the tests themselves never write there).
 """
 
 import faulthandler
 import json
 import math
+import os
 import pathlib
 import time
 from collections import Counter
@@ -29,7 +32,7 @@ from jaxroll import curves
 PI = math.pi
 SEED = 20240607
 HANG_S = 120.0  # a single case (or one batch) taking longer than this is a hang
-RESULTS_FILE = pathlib.Path(__file__).parent.parent / "bench" / "results" / "fuzz.json"
+SUMMARY_ENV = "JAXROLL_FUZZ_SUMMARY"  # where test_fuzz_summary writes its JSON
 RUNTIME = (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError)
 STRUCTURE = (ValueError, TypeError)
 
@@ -657,7 +660,7 @@ def test_fuzz_runtime_checks(tally):
 # ------------------------------------------------------------------ summary
 
 
-def test_fuzz_summary(tally):
+def test_fuzz_summary(tally, tmp_path):
     """Runs last (file order): the figures of issue 7, printed and saved."""
     tried = tally.total()
     summary = dict(
@@ -681,8 +684,9 @@ def test_fuzz_summary(tally):
         f"{summary['unclear_errors']} unclear, {summary['wrong_codes']} wrong codes; "
         f"{summary['wall_s']} s)"
     )
-    RESULTS_FILE.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS_FILE.write_text(json.dumps(summary, indent=1) + "\n")
+    path = pathlib.Path(os.environ.get(SUMMARY_ENV) or tmp_path / "fuzz.json")
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+    assert json.loads(path.read_text())["cases_tried"] == tried
     if tried < 10_000:
         pytest.skip(f"only {tried} cases ran (a subset of the fuzz tests was selected)")
     assert summary["silent_nans"] == 0
