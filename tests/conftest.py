@@ -2,11 +2,29 @@
 
 Set `JAXROLL_TEST_FLOAT32=1` to run the suite in float32 instead (CI runs the core
 tests that way too); tests that need float64 tolerances read `FLOAT64`.
+
+`JAXROLL_TYPECHECK=1` runs jaxroll under jaxtyping's import hook with beartype (as
+diffrax's suite does), so every annotated shape and dtype in jaxroll is checked at
+each call: a wrong shape fails loudly. The hook must be installed before jaxroll is
+first imported, hence here and not in a fixture.
 """
 
 import os
+import sys
 
-import jax
+TYPECHECK = os.environ.get("JAXROLL_TYPECHECK", "0") == "1"
+if TYPECHECK:
+    if "jaxroll" in sys.modules:
+        raise RuntimeError("JAXROLL_TYPECHECK=1: jaxroll was imported before conftest")
+    from jaxtyping import install_import_hook
+
+    install_import_hook(
+        "jaxroll",
+        "beartype.beartype(conf=beartype.BeartypeConf("
+        "strategy=beartype.BeartypeStrategy.On))",
+    )
+
+import jax  # noqa: E402
 
 FLOAT64 = os.environ.get("JAXROLL_TEST_FLOAT32", "0") != "1"
 jax.config.update("jax_enable_x64", FLOAT64)
