@@ -58,9 +58,10 @@ def holonomy_search(delta: Array, radius: Array) -> Array:
 def ball_plan_polylines(pair, p0: Config, pf: Config):
     """The plane polylines of Algorithm 4.1 for a ball on the plane.
 
-    `pair.obj1` is a round ball centred at its body origin (`sphere_radius`, in any
-    atlas with outward normals: only its `embed`, `inverse`, `best_chart` and frame
-    are used), `pair.obj2` the plane z = 0 in its isometric chart (`flat`).
+    `pair.obj1` is what `sphere_radius` declares: a round ball centred at its body
+    origin in the paper's charts (only its `embed`, `inverse`, `best_chart` and
+    frames are used; the end configuration is found from chart 0, whose closure
+    covers the ball), `pair.obj2` the plane z = 0 in its isometric chart (`flat`).
 
     Returns `(vertices, predicted)`: the whole path as one plane polyline (V, 2)
     with V = 22 (Step 1: 2; Step 2: three polygons of 5; Step 3: 9, sharing end

@@ -265,8 +265,9 @@ class BallPlanePlanner(AbstractPlanner):
     lifted with `jr.lift` and its end checked against the target.
 
     Needs `pair.obj2.flat` (the plane z = 0 in an isometric chart) and
-    `pair.obj1.sphere_radius` (a round ball centred at obj1's origin, any atlas
-    with outward normals). Options: those of `AbstractPlanner`.
+    `pair.obj1.sphere_radius` (a round ball centred at obj1's origin in the
+    paper's charts; a user's surface that declares it gets this planner). Options:
+    those of `AbstractPlanner`.
 
     **Example:**
 

@@ -126,7 +126,7 @@ def search_rounds(
         )
         res = np.where(np.isfinite(np.asarray(res)), np.asarray(res), np.inf)
         i = int(np.argmin(res))
-        if res[i] < best_r:
+        if best_v is None or res[i] < best_r:
             best_v, best_r = vs[i], float(res[i])
         if best_r <= tol * 1e-2:
             break
