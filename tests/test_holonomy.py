@@ -66,6 +66,35 @@ def test_small_circle_holonomy(circle_holonomy, r, expected):
     assert np.linalg.norm(np.asarray(u2_end)) > 1e-2
 
 
+def test_open_loop_is_refused():
+    """A loop that does not close on its body has no holonomy: `psi(1) - psi(0)`
+    would be returned silently. It raises (eagerly and under jit) with
+    `RESULTS.not_closed`'s message, or gives NaN with `throw=False`; the same loop
+    closed still gives the closed form -2 pi (1 - cos r)."""
+    r = 0.5
+    closed = curves.UserCurve(small_circle, (jnp.asarray(r), jnp.asarray(0.0)))
+    arc = curves.UserCurve(
+        lambda t, params: small_circle(0.9 * t, params),
+        (jnp.asarray(r), jnp.asarray(0.0)),
+    )
+    p0 = jr.Config(jnp.concatenate([closed(jnp.zeros(())), jnp.zeros(3)]))
+    holonomy = eqx.filter_jit(
+        lambda loop, throw: jr.holonomy(BALL_PLANE, p0, loop, throw=throw, **TIGHT)
+    )
+    message = jr.RESULTS[jr.RESULTS.not_closed]
+    assert message.startswith("The loop does not close on its body")
+    with pytest.raises(eqx.EquinoxRuntimeError, match="holonomy: The loop does not"):
+        jax.block_until_ready(holonomy(arc, True))
+    assert np.isnan(float(holonomy(arc, False)))
+    closed_form = -2 * np.pi * (1 - np.cos(r))
+    np.testing.assert_allclose(float(holonomy(closed, True)), closed_form, atol=1e-9)
+    np.testing.assert_allclose(float(holonomy(closed, False)), closed_form, atol=1e-9)
+    # an open polyline on the plane (the loop given on obj2), eagerly
+    line = curves.Polyline(jnp.array([[0.0, 0.0], [0.4, 0.1]]))
+    with pytest.raises(eqx.EquinoxRuntimeError, match="does not close on its body"):
+        jr.holonomy(BALL_PLANE, jnp.zeros(5), line, "obj2")
+
+
 def test_curvature_integral_matches_a_grid_count():
     e = jr.Ellipsoid(1.0, 1.4, 0.8)
     loop = curves.FourierLoop(
@@ -139,3 +168,23 @@ def test_equal_balls_have_no_holonomy():
     end = jr.rechart(pair, jr.Config(final, charts), (0, 0))
     np.testing.assert_allclose(np.asarray(end.u2), np.asarray(p0[2:4]), atol=1e-9)
     np.testing.assert_allclose(float(dpsi), 0.0, atol=1e-9)
+
+
+def test_holonomy_report_geodesic_circle():
+    # The plane trace of a geodesic circle of radius r on the unit ball is an arc of
+    # the same geodesic curvature cot r (radius tan r) and length 2 pi sin r, so its
+    # ends are 2 tan r |sin(pi cos r)| apart.
+    r = 0.5
+    loop = curves.GeodesicCircle(BALL, jnp.zeros(2), r)
+    p0 = jr.Config(jnp.concatenate([loop(jnp.zeros(())), jnp.zeros(3)]))
+    rep = eqx.filter_jit(jr.holonomy_report)(BALL_PLANE, p0, loop, **TIGHT)
+    assert rep.result == jr.RESULTS.successful
+    expected = -2 * np.pi * (1 - np.cos(r))
+    np.testing.assert_allclose(float(rep.delta_psi), expected, atol=1e-9)
+    np.testing.assert_allclose(float(rep.gauss_bonnet), expected, atol=1e-9)
+    np.testing.assert_allclose(float(rep.curvature_integral), -expected, atol=1e-9)
+    gap = 2 * np.tan(r) * abs(np.sin(np.pi * np.cos(r)))
+    np.testing.assert_allclose(float(rep.trace_gap), gap, atol=1e-9)
+    np.testing.assert_allclose(
+        float(rep.rolled_length), 2 * np.pi * np.sin(r), atol=1e-9
+    )

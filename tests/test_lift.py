@@ -361,12 +361,13 @@ def test_batched_equals_one_at_a_time_and_isolates_bad_elements(fourier_lift):
     a[3, 1, 0] = np.nan  # one bad element
     p0s = jr.Config(jnp.asarray(coords), jnp.zeros((n, 2), jnp.int32))
     tb = batched(jnp.asarray(a), jnp.asarray(b), p0s)
-    codes = np.asarray(tb.result._value)
-    assert codes[3] == jr.RESULTS.nonfinite_input._value
+    codes = jr.result_name(tb.result)
+    assert codes[3] == "nonfinite_input"
     assert np.all(np.isnan(np.asarray(tb.states[3])))
     for i in (0, 1, 2, 4):
-        assert codes[i] == jr.RESULTS.successful._value
+        assert codes[i] == "successful"
         ts = solo(jnp.asarray(a[i]), jnp.asarray(b[i]), jr.Config(coords[i]))
+        assert jr.result_name(ts.result) == codes[i]
         np.testing.assert_allclose(
             np.asarray(tb.states[i]), np.asarray(ts.states), atol=1e-12
         )
@@ -382,9 +383,31 @@ def test_max_steps_is_a_result_code():
         BALL_PLANE, jnp.zeros(5), sq, max_steps=3, throw=False
     )
     assert traj.result == jr.RESULTS.max_steps
-    assert "max_steps" in jr.RESULTS[traj.result]
+    assert jr.result_name(traj.result) == "max_steps"
+    assert "max_steps" in jr.result_message(traj.result)
     # rows after the failure are not silently finite-looking
     assert not np.all(np.isfinite(np.asarray(traj.states)))
+
+
+def test_solver_codes_are_promoted_not_relabelled():
+    """A diffrax failure the lift has no reading of keeps diffrax's name and message
+    (it used to be reported as `chart_singular`), and `throw=True` raises with it."""
+    sq = curves.Polyline(jnp.asarray([[0, 0], [1, 0], [1, 1], [0, 0.0]]))
+    # steps of at least 0.1 cannot meet 1e-13: the controller gives up at dtmin
+    controller = diffrax.PIDController(
+        rtol=1e-13, atol=1e-13, dtmin=0.1, force_dtmin=False
+    )
+    lift = eqx.filter_jit(jr.lift)
+    traj = lift(
+        BALL_PLANE, jnp.zeros(5), sq, stepsize_controller=controller, throw=False
+    )
+    assert traj.result == jr.RESULTS.dt_min_reached
+    assert traj.result != jr.RESULTS.chart_singular
+    assert jr.result_name(traj.result) == "dt_min_reached"
+    message = diffrax.RESULTS[diffrax.RESULTS.dt_min_reached]
+    assert jr.result_message(traj.result) == message
+    with pytest.raises(eqx.EquinoxRuntimeError, match="minimum step size was reached"):
+        lift(BALL_PLANE, jnp.zeros(5), sq, stepsize_controller=controller)
 
 
 @pytest.mark.slow

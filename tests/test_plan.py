@@ -89,8 +89,8 @@ def test_holonomy_search_hits_targets():
 
 def test_ball_100_random_plans(ball_batch):
     p0s, pfs, plans = ball_batch
-    ok = np.asarray(plans.result._value) == 0
-    assert ok.all(), f"{(~ok).sum()} plans not converged"
+    ok = np.asarray(plans.result == jr.RESULTS.successful)
+    assert ok.all(), f"{(~ok).sum()} plans not converged: {plans.message[~ok][:3]}"
     err = np.asarray(plans.error)
     assert err.max() <= 1e-9
     # independent of the plan's own bookkeeping: start and end poses, and physics
@@ -198,6 +198,51 @@ def test_bad_targets(pf, match):
 def test_bad_chart_index():
     with pytest.raises(ValueError, match="chart 3"):
         jr.plan(BALL, jnp.zeros(5), jr.Config(jnp.zeros(5), charts=(3, 0)))
+
+
+def test_batched_status_and_message_read_per_plan(ball_batch):
+    """`Plan.status`/`Plan.message` of a `plan_many` batch are arrays that agree,
+    element by element, with the readings of the single plans sliced from it."""
+    _, _, plans = ball_batch
+    n = plans.error.shape[0]
+    np.testing.assert_array_equal(plans.status, np.full(n, "converged"))
+    # the same batch with a mix of codes, as a partly failed batch would carry
+    names = ["successful", "unreachable", "no_convergence", "dt_min_reached"]
+    mixed = eqx.tree_at(
+        lambda p: p.result,
+        plans,
+        jr.result_from_name([names[i % len(names)] for i in range(n)]),
+    )
+    status, message = mixed.status, mixed.message
+    assert status.shape == message.shape == (n,)
+    for i in range(0, n, 7):
+        one = jax.tree_util.tree_map(lambda x, i=i: x[i], mixed)
+        assert isinstance(one.status, str) and isinstance(one.message, str)
+        assert status[i] == one.status
+        assert message[i] == one.message
+        assert jr.result_name(one.result) == names[i % len(names)]
+    assert list(status[:4]) == ["converged", "unreachable", "failed", "failed"]
+    assert message[0].startswith("converged")
+    assert message[3].startswith("The minimum step size was reached")
+
+
+def test_every_result_code_survives_save_and_load(tmp_path):
+    """Every code of `jr.RESULTS`, jaxroll's and the promoted diffrax/optimistix
+    ones, is written by name and read back as the same code."""
+    from jaxroll._results import NAMES
+
+    res = jr.plan(BALL, jnp.zeros(5), jnp.array([0.3, -0.2, 0.5, 0.1, 0.2]))
+    assert len(NAMES) == len(jr.RESULTS) and "curve_mismatch" in NAMES
+    for name in NAMES:
+        plan = eqx.tree_at(lambda p: p.result, res, jr.result_from_name(name))
+        for suffix in ("json", "npz"):
+            path = tmp_path / f"{name}.{suffix}"
+            plan.save(path)
+            back = jr.load_plan(path)
+            assert jr.result_name(back.result) == name, (name, suffix)
+            assert back.result == getattr(jr.RESULTS, name)
+            assert back.status == plan.status
+            assert back.trajectory.result == back.result
 
 
 def test_export_roundtrip(tmp_path, ball_batch):
@@ -552,7 +597,7 @@ def test_planner_errors():
         jr.plan_many(
             BALL, jnp.zeros((2, 5)), jnp.zeros((2, 5)), planner=jr.ShootingPlanner()
         )
-    for bad in (dict(tol=-1.0), dict(rtol=float("nan")), dict(n_save=1)):
+    for bad in (dict(tol=-1.0), dict(rtol=float("nan")), dict(n_save=0)):
         with pytest.raises(ValueError, match=list(bad)[0]):
             jr.BallPlanePlanner(**bad)
     with pytest.raises(ValueError, match="restarts"):
