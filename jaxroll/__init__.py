@@ -18,15 +18,29 @@ from ._checks import (
     pose_check as pose_check,
 )
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
-from ._geometry import Geometry as Geometry, geometry as geometry
-from ._holonomy import curvature_integral as curvature_integral, holonomy as holonomy
+from ._forms import Geometry as Geometry, PointFrame as PointFrame
+from ._geometry import geometry as geometry
+from ._holonomy import (
+    HolonomyReport as HolonomyReport,
+    curvature_integral as curvature_integral,
+    holonomy as holonomy,
+    holonomy_report as holonomy_report,
+)
 from ._lift import (
     lift as lift,
     lift_many as lift_many,
     rechart as rechart,
 )
 from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
-from ._plan._plan import plan as plan, plan_many as plan_many
+from ._plan._plan import (
+    AbstractPlanner as AbstractPlanner,
+    BallPlanePlanner as BallPlanePlanner,
+    ConvexPlanePlanner as ConvexPlanePlanner,
+    ShootingPlanner as ShootingPlanner,
+    default_planner as default_planner,
+    plan as plan,
+    plan_many as plan_many,
+)
 from ._progress import Progress as Progress
 from ._rank import (
     ControllabilityReport as ControllabilityReport,

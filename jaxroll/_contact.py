@@ -15,7 +15,8 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Int
 
 from ._custom_types import Pose, State
-from ._geometry import Geometry, geometry_status, local_geometry, parameters_finite
+from ._forms import Geometry
+from ._geometry import geometry_status, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._results import error_if, status_result
 from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
@@ -192,8 +193,8 @@ class ContactPair(eqx.Module):
         p = self.config(p)
         if self.is_disk:
             raise ValueError("geometries: not defined for jr.Disk (a curve body).")
-        g1 = local_geometry(self.obj1, p.u1, p.chart1)
-        g2 = local_geometry(self.obj2, p.u2, p.chart2)
+        g1 = self.obj1.local_geometry(p.u1, p.chart1)
+        g2 = self.obj2.local_geometry(p.u2, p.chart2)
         return g1, g2
 
     def status(self, p) -> Array:
@@ -325,13 +326,13 @@ class ContactPair(eqx.Module):
         `jr.geometry`), so differentiating the pose costs one order less than
         differentiating the forms."""
         p = self.config(p)
-        c2, F2 = _point_frame(self.obj2, p.u2, p.chart2)
+        f2 = self.obj2.frame(p.u2, p.chart2)
         if self.is_disk:
             c1, t, n = self.obj1.rim(p.u1[0])
             F1 = jnp.stack([t, jnp.cross(n, t), n], axis=1)
-            return F1, c1, F2, c2
-        c1, F1 = _point_frame(self.obj1, p.u1, p.chart1)
-        return F1, c1, F2, c2
+            return F1, c1, f2.frame, f2.point
+        f1 = self.obj1.frame(p.u1, p.chart1)
+        return f1.frame, f1.point, f2.frame, f2.point
 
     def pose(self, p, *, check: bool = True) -> Pose:
         """Relative pose of obj1 in obj2's frame (MATH.md section 2), a (4, 4)
@@ -392,9 +393,13 @@ class ContactPair(eqx.Module):
             y0 = jnp.concatenate([grid[k], q2s[k]])
 
             def residual(y, args):
-                c1, F1 = _point_frame(obj1, y[:2], i1)
-                c2, F2 = _point_frame(obj2, y[2:], 0)
-                return jnp.concatenate([R12 @ c1 + o12 - c2, R12 @ F1[:, 2] + F2[:, 2]])
+                f1, f2 = obj1.frame(y[:2], i1), obj2.frame(y[2:], 0)
+                return jnp.concatenate(
+                    [
+                        R12 @ f1.point + o12 - f2.point,
+                        R12 @ f1.frame[:, 2] + f2.frame[:, 2],
+                    ]
+                )
 
             sol = optx.least_squares(
                 residual,
@@ -428,8 +433,8 @@ class ContactPair(eqx.Module):
             c1n, c2n = charts[0], charts[1]
             q1 = obj1.transition(q1, c1, c1n)
             q2 = obj2.transition(q2, c2, c2n)
-        F1 = _point_frame(obj1, q1, c1n)[1]
-        F2 = _point_frame(obj2, q2, c2n)[1]
+        F1 = obj1.frame(q1, c1n).frame
+        F2 = obj2.frame(q2, c2n).frame
         # [x2 y2 n2] = R12 [x1 y1 n1] Q(psi) in obj2's frame.
         Qm = (R12 @ F1).T @ F2
         psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
@@ -441,25 +446,6 @@ class ContactPair(eqx.Module):
         )
         coords = jnp.concatenate([q1, q2, psi[None]]) + 0 * res
         return Config(coords, jnp.stack([c1n, c2n]))
-
-
-def _point_frame(surface: AbstractSurface, q: Array, chart) -> tuple[Array, Array]:
-    """`f(q)` and the Gaussian frame (3, 3) from first derivatives only: the contact
-    solver differentiates this once more, and the full jet would cost a third."""
-    f = lambda q: surface.embed(q, chart)
-    jac = jax.jacfwd(f)(q)
-    fu = jac[:, 0]
-    normal = jnp.cross(fu, jac[:, 1])
-    nn, nu = safe_norm(normal), safe_norm(fu)
-    sign = surface.orientation_sign(chart, dtype=q.dtype)
-    n = sign * normal / jnp.where(nn == 0, 1.0, nn)
-    x = fu / jnp.where(nu == 0, 1.0, nu)
-    return f(q), jnp.stack([x, jnp.cross(n, x), n], axis=1)
-
-
-def _box(surface, i, clip=10.0):
-    lo, hi = surface.domain(i)
-    return (max(lo[0], -clip), max(lo[1], -clip)), (min(hi[0], clip), min(hi[1], clip))
 
 
 def _tilde(K2: Array, psi: Array) -> Array:

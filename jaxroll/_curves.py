@@ -25,9 +25,9 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._custom_types import Coords, Point, Scalar
-from ._geometry import chart_jet, geometry, local_geometry, parameters_finite
+from ._geometry import geometry, parameters_finite
 from ._misc import as_float, inv2, safe_norm
-from ._surface import AbstractSurface, Plane, Sphere
+from ._surface import AbstractSurface
 
 __all__ = [
     "AbstractCurve",
@@ -410,7 +410,7 @@ def _geodesic_rhs(t, y, args):
     so `q'' = -(J^T J)^-1 J^T H[q', q']`."""
     surface, chart = args
     q, dq = y
-    _, jac, hess = chart_jet(surface, q, chart)
+    _, jac, hess = surface.jet(q, chart)
     acc = jnp.einsum("kij,i,j->k", hess, dq, dq)
     g = jac.T @ jac
     return dq, -inv2(g) @ (jac.T @ acc)
@@ -421,8 +421,8 @@ class Geodesic(AbstractCurve):
     initial heading `heading` (radians, measured in the Gaussian frame at `start`
     from `x = f_u/|f_u|` towards `y`) and arc length `length`, at constant speed.
 
-    Closed form on `jr.Plane` (a straight line) and `jr.Sphere` (a great circle);
-    otherwise the geodesic equation is integrated once at construction with diffrax
+    Closed form on a `flat` surface such as `jr.Plane` (a straight line) and on a
+    round sphere (`sphere_radius`, e.g. `jr.Sphere`: a great circle); otherwise the geodesic equation is integrated once at construction with diffrax
     (Dopri8, dense output), so build the curve inside the function you differentiate
     or vmap. `surface` must be the surface of the body the curve lies on.
 
@@ -465,7 +465,7 @@ class Geodesic(AbstractCurve):
         self.heading = _check_scalar("heading", heading, "Geodesic").astype(dtype)
         self.length = _check_scalar("length", length, "Geodesic").astype(dtype)
         self.chart = int(chart)
-        if isinstance(surface, (Plane, Sphere)):
+        if surface.flat or surface.sphere_radius is not None:
             self.solution = None
         else:
             # The geodesic equation is integrated now: NaN here would only show up
@@ -480,7 +480,7 @@ class Geodesic(AbstractCurve):
             self.solution = self._integrate(rtol, atol)
 
     def _initial_velocity(self) -> Coords:
-        g = local_geometry(self.surface, self.start, self.chart)
+        g = self.surface.local_geometry(self.start, self.chart)
         e = jnp.stack([jnp.cos(self.heading), jnp.sin(self.heading)])
         return self.length * (inv2(g.metric) @ e)
 
@@ -504,15 +504,18 @@ class Geodesic(AbstractCurve):
         )
 
     def _sphere_frame(self):
-        g = local_geometry(self.surface, self.start, self.chart)
-        r = self.surface.radius.astype(self.start.dtype)
-        p = g.point / r
-        d = jnp.cos(self.heading) * g.x + jnp.sin(self.heading) * g.y
+        first = self.surface.frame(self.start, self.chart)
+        r = self.surface.sphere_radius.astype(self.start.dtype)
+        p = first.point / r
+        d = (
+            jnp.cos(self.heading) * first.frame[:, 0]
+            + jnp.sin(self.heading) * first.frame[:, 1]
+        )
         return p, d, r
 
     def point(self, surface, chart, t):
         t = _scalar_t(t)
-        if isinstance(self.surface, Sphere):
+        if self.surface.sphere_radius is not None:
             p, d, r = self._sphere_frame()
             a = self.length * t / r
             return r * (jnp.cos(a) * p + jnp.sin(a) * d)
@@ -520,10 +523,10 @@ class Geodesic(AbstractCurve):
 
     def __call__(self, t):
         t = _scalar_t(t)
-        if isinstance(self.surface, Plane):
+        if self.surface.flat:
             e = jnp.stack([jnp.cos(self.heading), jnp.sin(self.heading)])
             return self.start + self.length * t * e
-        if isinstance(self.surface, Sphere):
+        if self.surface.sphere_radius is not None:
             return self.surface.inverse(
                 self.point(self.surface, self.chart, t), self.chart
             )
@@ -533,7 +536,7 @@ class Geodesic(AbstractCurve):
         """Heading of the geodesic at its end, in the Gaussian frame there."""
         t1 = jnp.ones((), self.start.dtype)
         q1 = self(t1)
-        g = local_geometry(self.surface, q1, self.chart)
+        g = self.surface.local_geometry(q1, self.chart)
         w = g.metric @ self.derivative(t1)
         return jnp.arctan2(w[1], w[0])
 

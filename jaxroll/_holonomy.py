@@ -3,19 +3,20 @@ Proposition 4.2; MATH.md section 6)."""
 
 from typing import Any, Literal
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._contact import ContactPair, as_config
 from ._curves import as_curve
-from ._geometry import geometry_status, local_geometry
+from ._geometry import geometry_status
 from ._lift import lift, rechart
 from ._misc import as_float, det2, safe_norm
 from ._results import RESULTS, error_if, status_result
 from ._surface import AbstractSurface, _check_chart
 
-__all__ = ["curvature_integral", "holonomy"]
+__all__ = ["HolonomyReport", "curvature_integral", "holonomy", "holonomy_report"]
 
 
 def holonomy(
@@ -49,9 +50,18 @@ def holonomy(
 
     **Example:** `jr.holonomy(jr.ContactPair(jr.Sphere(), jr.Plane()), p0, loop)`.
     """
+    throw = lift_options.pop("throw", True)
+    dpsi, result, _, _ = _roll_loop(pair, p0, loop, on, lift_options)
+    if throw:
+        dpsi = error_if(dpsi, result != RESULTS.successful, result, "holonomy: ")
+    return jnp.where(result == RESULTS.successful, dpsi, jnp.nan)
+
+
+def _roll_loop(pair, p0, loop, on, lift_options):
+    """The lift of a closed loop: `(delta psi, result, trajectory, final
+    configuration in p0's charts)`, `result` `not_closed` for an open loop."""
     p0 = as_config(p0, 5)
     loop = as_curve(loop)
-    throw = lift_options.pop("throw", True)
     lift_options.setdefault("n_save", 1)
     traj = lift(pair, p0, loop, on, throw=False, **lift_options)
     end = rechart(pair, traj.final, p0.charts)
@@ -67,9 +77,73 @@ def holonomy(
     closed = safe_norm(x1 - x0) <= tol * (1.0 + safe_norm(x0))
     ok = traj.result == RESULTS.successful
     result = RESULTS.where(ok & ~closed, RESULTS.not_closed, traj.result)
+    return dpsi, result, traj, end
+
+
+class HolonomyReport(eqx.Module):
+    """What rolling along a closed loop does, with the Gauss-Bonnet comparison of
+    Proposition 4.2. Made by `jr.holonomy_report`.
+
+    Fields (scalars):
+    - `delta_psi`: `psi(1) - psi(0)`, as `jr.holonomy` (NaN unless `result` is
+      successful).
+    - `trace_gap`: `|u(1) - u(0)|` of the other body's contact point, in p0's chart
+      of that body: the trace of a closed loop does not close in general.
+    - `rolled_length`: the length rolled (`Trajectory.rolled_length`).
+    - `curvature_integral`: `int_R k dA` over the region the loop bounds on its body
+      (`jr.curvature_integral`, about `center`), and `gauss_bonnet`: the prediction
+      `-int_R k dA` of `delta psi`, both only for a loop on obj1 with obj2 flat (else
+      None).
+    - `result`: a `jr.RESULTS` code (`not_closed` for an open loop, or the lift's).
+    """
+
+    delta_psi: jax.Array
+    trace_gap: jax.Array
+    rolled_length: jax.Array
+    curvature_integral: jax.Array | None
+    gauss_bonnet: jax.Array | None
+    result: RESULTS
+
+
+def holonomy_report(
+    pair: ContactPair,
+    p0: Any,
+    loop: Any,
+    on: Literal["obj1", "obj2"] = "obj1",
+    *,
+    center: Any = None,
+    **lift_options,
+) -> HolonomyReport:
+    """`jr.holonomy` with what a reader compares it with (Proposition 4.2): the trace
+    gap on the other body, the rolled length and, for a loop on obj1 with obj2
+    `flat`, `-curvature_integral(obj1, loop, chart, center=center)`.
+
+    Arguments as `jr.holonomy`; `center` goes to `jr.curvature_integral`. With
+    `throw=True` (default) an open loop or a failed lift raises; with `throw=False`
+    read `report.result`.
+
+    **Example:** for `loop = jr.curves.GeodesicCircle(jr.Sphere(), jnp.zeros(2),
+    0.5)` on a plane, `delta_psi` and `gauss_bonnet` are both `-0.769171448`.
+    """
+    throw = lift_options.pop("throw", True)
+    p0 = as_config(p0, 5)
+    dpsi, result, traj, end = _roll_loop(pair, p0, loop, on, lift_options)
     if throw:
         dpsi = error_if(dpsi, result != RESULTS.successful, result, "holonomy: ")
-    return jnp.where(result == RESULTS.successful, dpsi, jnp.nan)
+    ok = result == RESULTS.successful
+    other_start, other_end = (p0.u2, end.u2) if on == "obj1" else (p0.u1, end.u1)
+    integral = gauss_bonnet = None
+    if on == "obj1" and pair.obj2.flat:
+        integral = curvature_integral(pair.obj1, loop, p0.chart1, center=center)
+        gauss_bonnet = -integral
+    return HolonomyReport(
+        delta_psi=jnp.where(ok, dpsi, jnp.nan),
+        trace_gap=safe_norm(other_end - other_start),
+        rolled_length=traj.rolled_length,
+        curvature_integral=integral,
+        gauss_bonnet=gauss_bonnet,
+        result=result,
+    )
 
 
 def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +211,7 @@ def curvature_integral(
     cross = rel[:, 0] * dgamma[:, 1] - rel[:, 1] * dgamma[:, 0]
 
     def density(q):
-        g = local_geometry(surface, q, chart)
+        g = surface.local_geometry(q, chart)
         status = geometry_status(surface, q, chart, g)
         return det2(g.curvature) * det2(g.metric), status
 

@@ -31,97 +31,30 @@ from jaxtyping import Array, ArrayLike
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
-from ._geometry import local_geometry, singular_tolerance
+from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
+from ._progress import as_meter, is_silent
 from ._results import RESULTS, result_message
-from ._surface import AbstractSurface, Plane, Sphere
+from ._surface import AbstractSurface
 from ._types import Trajectory
 
 __all__ = ["Trajectory", "lift", "lift_many", "rechart"]
 
 
-# ------------------------------------------------------------------ local forms
-
-
-def metric_torsion(surface: AbstractSurface, q: Array, chart) -> tuple[Array, Array]:
-    """`(M, T)` at `q` in `chart`: closed forms for the plane and the sphere (both of
-    the sphere's charts have `M = diag(r, +-r cos u)`, `T = [0, -tan(u)/r]`), the
-    autodiff forms of `jr.geometry` otherwise. The lift needs nothing else."""
-    if isinstance(surface, Plane):
-        return jnp.eye(2, dtype=q.dtype), jnp.zeros(2, q.dtype)
-    if isinstance(surface, Sphere):
-        r = surface.radius.astype(q.dtype)
-        sign = surface.orientation_sign(chart, dtype=q.dtype)
-        cu, su = jnp.cos(q[0]), jnp.sin(q[0])
-        z = jnp.zeros_like(cu)
-        M = jnp.stack([jnp.stack([r, z]), jnp.stack([z, sign * r * cu])])
-        T = jnp.stack([z, -su / (r * jnp.where(cu == 0, 1.0, cu))])
-        return M, T
-    g = local_geometry(surface, q, chart)
-    return g.metric, g.torsion
-
-
-def frame_point(surface: AbstractSurface, q: Array, chart):
-    """`(F, c, scale)`: the Gaussian frame `[x y n]` (3, 3), the point `f(q)` and
-    `|f_u x f_v| / max(|f_u|, |f_v|)^2` (~0 where the chart is singular), from first
-    derivatives only (cheaper to compile than the full jet of `jr.geometry`); closed
-    form on the sphere and the plane."""
-    if isinstance(surface, Plane):
-        c = jnp.stack([q[0], q[1], jnp.zeros_like(q[0])])
-        return jnp.eye(3, dtype=q.dtype), c, jnp.ones((), q.dtype)
-    if isinstance(surface, Sphere):
-        r = surface.radius.astype(q.dtype)
-        cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
-        first = jnp.asarray(chart) == 0
-        # chart 0: f = r(cu cv, -cu sv, su); chart 1: f = r(-cu cv, su, cu sv). Both
-        # have |f_u| = r and the outward normal f / r.
-        n = jnp.where(
-            first,
-            jnp.stack([cu * cv, -cu * sv, su]),
-            jnp.stack([-cu * cv, su, cu * sv]),
-        )
-        x = jnp.where(
-            first,
-            jnp.stack([-su * cv, su * sv, cu]),
-            jnp.stack([su * cv, cu, -su * sv]),
-        )
-        return jnp.stack([x, jnp.cross(n, x), n], axis=1), r * n, jnp.abs(cu)
-    f = lambda q: surface.embed(q, chart)
-    c, jac = jax.vmap(lambda e: jax.jvp(f, (q,), (e,)), out_axes=(None, 1))(
-        jnp.eye(2, dtype=q.dtype)
-    )
-    fu, fv = jac[:, 0], jac[:, 1]
-    N = jnp.cross(fu, fv)
-    nN, lu = safe_norm(N), safe_norm(fu)
-    sign = surface.orientation_sign(chart, dtype=q.dtype)
-    n = sign * N / jnp.where(nN == 0, 1.0, nN)
-    x = fu / jnp.where(lu == 0, 1.0, lu)
-    y = jnp.cross(n, x)
-    scale = jnp.maximum(lu, safe_norm(fv)) ** 2
-    return jnp.stack([x, y, n], axis=1), c, nN / jnp.where(scale == 0, 1.0, scale)
-
-
-def curvature(surface: AbstractSurface, q: Array, chart) -> Array:
-    """Curvature form `K` (2, 2): `I/r` on a sphere (any chart), 0 on the plane, the
-    autodiff form of `jr.geometry` otherwise."""
-    if isinstance(surface, Plane):
-        return jnp.zeros((2, 2), q.dtype)
-    if isinstance(surface, Sphere):
-        return jnp.eye(2, dtype=q.dtype) / surface.radius.astype(q.dtype)
-    return local_geometry(surface, q, chart).curvature
+# ------------------------------------------------------------ charts and frames
 
 
 def _frame_angle(surface, q_old, c_old, q_new, c_new) -> Array:
     """Angle of the old chart's `x` axis in the new chart's Gaussian frame at the same
     point; `psi` changes by minus this angle when that body changes chart."""
-    x_old = frame_point(surface, q_old, c_old)[0][:, 0]
-    F = frame_point(surface, q_new, c_new)[0]
+    x_old = surface.frame(q_old, c_old).frame[:, 0]
+    F = surface.frame(q_new, c_new).frame
     return jnp.arctan2(jnp.dot(x_old, F[:, 1]), jnp.dot(x_old, F[:, 0]))
 
 
 def _point_status(surface: AbstractSurface, q: Array, chart) -> Array:
     """0 ok, 2 outside the chart's domain, 3 singular chart (as `pair.status`)."""
-    _, _, scale = frame_point(surface, q, chart)
+    scale = surface.frame(q, chart).normal_scale
     singular = ~(scale > singular_tolerance(q.dtype))
     inside = surface.edge_distance(q, chart) > 0
     return jnp.where(~inside, 2, jnp.where(singular, 3, 0)).astype(jnp.int32)
@@ -215,8 +148,9 @@ class _Problem(eqx.Module):
         velocity on the curve's body)."""
         q_o, psi, _, d_o, d_c = self.split(y)
         q_c, dq_c = self.curve_velocity(t, d_c)
-        Mc, Tc = metric_torsion(self.surf_c, q_c, d_c)
-        Mo, To = metric_torsion(self.surf_o, q_o, d_o)
+        g_c = self.surf_c.local_geometry(q_c, d_c)
+        g_o = self.surf_o.local_geometry(q_o, d_o)
+        Mc, Tc, Mo, To = g_c.metric, g_c.torsion, g_o.metric, g_o.torsion
         # 2x2 products unrolled (`_mv`): under `vmap` a batched `dot` of 2x2 blocks is
         # a kernel of its own, and this runs once per Runge-Kutta stage.
         w = _mv(Mc, dq_c)
@@ -319,10 +253,10 @@ class _Problem(eqx.Module):
         y = jnp.where(finite, y, 0.0)
         state, charts, s = self.state5(t, y)
         p = Config(state, charts)
-        F1, c1, _ = frame_point(self.pair.obj1, p.u1, p.chart1)
-        F2, c2, _ = frame_point(self.pair.obj2, p.u2, p.chart2)
-        R12 = F2 @ q_psi(p.psi).T @ F1.T
-        o12 = c2 - R12 @ c1
+        f1 = self.pair.obj1.frame(p.u1, p.chart1)
+        f2 = self.pair.obj2.frame(p.u2, p.chart2)
+        R12 = f2.frame @ q_psi(p.psi).T @ f1.frame.T
+        o12 = f2.point - R12 @ f1.point
         pose = jnp.concatenate(
             [
                 jnp.concatenate([R12, o12[:, None]], axis=1),
@@ -332,8 +266,8 @@ class _Problem(eqx.Module):
         _, _, _, w = self.rates(t, y)
         R = rot_psi(p.psi)
         m1du1 = w if self.cb == 0 else R @ w
-        K1 = curvature(self.pair.obj1, p.u1, p.chart1)
-        K2 = curvature(self.pair.obj2, p.u2, p.chart2)
+        K1 = self.pair.obj1.local_geometry(p.u1, p.chart1).curvature
+        K2 = self.pair.obj2.local_geometry(p.u2, p.chart2).curvature
         krel = K1 + R @ K2 @ R
         omega = -j2(krel.dtype) @ (krel @ m1du1)
         bad = lambda x: jnp.where(finite, x, jnp.inf)
@@ -484,6 +418,7 @@ def lift(
     chart_margin: float = 0.5,
     adjoint: diffrax.AbstractAdjoint | None = None,
     curve_tol: float | None = None,
+    progress_meter: diffrax.AbstractProgressMeter | None = None,
     throw: bool = True,
 ) -> Trajectory:
     """Roll `pair.obj1` on `pair.obj2` so that the contact point follows `curve`
@@ -527,6 +462,8 @@ def lift(
       few parameters).
     - `curve_tol`: tolerance of the start check (default 1e-8 float64, 1e-4 float32,
       relative to the size of the contact point in R^3).
+    - `progress_meter`: a diffrax progress meter for the solve (default
+      `diffrax.NoProgressMeter()`; under `vmap` it follows the slowest element).
     - `throw`: raise on failure (default). With `throw=False` the `result` field holds
       the code, per batch element under `vmap`; other elements are unaffected.
 
@@ -667,6 +604,7 @@ def lift(
         stepsize_controller=controller,
         max_steps=max_steps,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        progress_meter=as_meter(progress_meter, "lift"),
         throw=False,
     )
     ys = jnp.stack(sol.ys, axis=-1)
@@ -773,10 +711,11 @@ def _chart_lengths(curves):
     return eqx.filter_vmap(one)(curves)
 
 
-def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
-    """`lax.map` over chunks of `vmap(lift)`, one independent loop per device."""
+def _lift_chunked(pair, p0s, curves, ts, on, options, mesh, meter):
+    """`lax.map` over chunks of `vmap(lift)`, one independent loop per device; with
+    a progress meter, a `lax.scan` that steps it after each chunk."""
 
-    def run(p0s, curves):
+    def run(p0s, curves, in_mesh=False):
         # Local shapes: (1, n_chunks, chunk, ...) -> map over chunks.
         def chunk(args):
             p, c = args
@@ -786,7 +725,28 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
 
         squeeze = lambda x: x[0] if eqx.is_array(x) else x
         p0s, curves = jax.tree_util.tree_map(squeeze, (p0s, curves))
-        out = jax.lax.map(chunk, (p0s, curves))
+        if is_silent(meter):
+            out = jax.lax.map(chunk, (p0s, curves))
+        else:
+            n_chunks = p0s.coords.shape[0]
+
+            # Every device runs the same number of chunks: only the first reports.
+            lead = jax.lax.axis_index("devices") == 0 if in_mesh else True
+            blank = jax.tree_util.tree_map(
+                lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(meter.init)
+            )
+
+            def body(state, args):
+                i, args = args
+                out = chunk(args)
+                done = jnp.asarray((i + 1) / n_chunks, p0s.coords.dtype)
+                state = jax.lax.cond(lead, meter.step, lambda s, d: s, state, done)
+                return state, out
+
+            index = jnp.arange(n_chunks)
+            state0 = jax.lax.cond(lead, meter.init, lambda: blank)
+            state, out = jax.lax.scan(body, state0, (index, (p0s, curves)))
+            jax.lax.cond(lead, meter.close, lambda s: None, state)
         return jax.tree_util.tree_map(lambda x: x[None] if eqx.is_array(x) else x, out)
 
     if mesh is None:
@@ -795,7 +755,7 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
     spec = jax.sharding.PartitionSpec("devices")
 
     def sharded(arrays):
-        out = run(*eqx.combine(arrays, static))
+        out = run(*eqx.combine(arrays, static), in_mesh=True)
         return eqx.filter(out, eqx.is_array)
 
     out_struct = eqx.filter_eval_shape(run, p0s, curves)
@@ -814,7 +774,9 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh):
 
 
 @eqx.filter_jit
-def _lift_many_jit(pair, p0s, curves, ts, on, options, mesh, n_dev, chunk, balance, B):
+def _lift_many_jit(
+    pair, p0s, curves, ts, on, options, mesh, n_dev, chunk, balance, B, meter
+):
     """Order by work estimate, pad, chunk, lift, restore the order: one program."""
     if p0s.coords.ndim == 1:
         p0s = Config(
@@ -835,7 +797,7 @@ def _lift_many_jit(pair, p0s, curves, ts, on, options, mesh, n_dev, chunk, balan
         return x.reshape((n_dev, Bp // per, chunk) + x.shape[1:])
 
     p0s, curves = jax.tree_util.tree_map(arrange, (p0s, curves))
-    out = _lift_chunked(pair, p0s, curves, ts, on, options, mesh)
+    out = _lift_chunked(pair, p0s, curves, ts, on, options, mesh, meter)
     inverse = jnp.argsort(order[:B])
 
     def restore(x):
@@ -857,6 +819,7 @@ def lift_many(
     devices: Any = None,
     ts: ArrayLike | None = None,
     n_save: int = 2,
+    progress_meter: Any = None,
     throw: bool = True,
     **options,
 ) -> Trajectory:
@@ -877,6 +840,8 @@ def lift_many(
       take similar numbers of solver steps (a vmapped solve runs until its slowest
       element is done); results are returned in the input order.
     - `ts`, `n_save`: save times, as in `lift` (default: only `t = 0` and `t = 1`).
+    - `progress_meter`: a diffrax progress meter, stepped after each chunk (default
+      `diffrax.NoProgressMeter()`).
     - `throw`: raise after the whole batch has run if any lift failed, naming how
       many and the first index; with `throw=False` read `result` per element. (Under
       `jax.jit` nothing is raised: read `result`.)
@@ -891,8 +856,9 @@ def lift_many(
         raise TypeError(
             f"lift_many: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
         )
-    for bad in ("throw", "ts", "n_save"):
+    for bad in ("throw", "ts", "n_save", "progress_meter"):
         options.pop(bad, None)
+    meter = as_meter(progress_meter, "lift_many")
     curves = _stack(curves)
     B = _batch_size(curves)
     if isinstance(p0, Config):
@@ -928,6 +894,7 @@ def lift_many(
         chunk_size,
         bool(balance and B > chunk_size),
         B,
+        meter,
     )
     ok = traj.result == RESULTS.successful
     if throw and not isinstance(ok, jax.core.Tracer):

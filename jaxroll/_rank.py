@@ -13,10 +13,9 @@ from jaxtyping import Array
 
 from ._brackets import _frame_function, _hall_indices, hall_basis, singular_values
 from ._contact import Config, ContactPair
-from ._geometry import local_geometry
 from ._misc import eps
+from ._progress import MeterLoop, as_meter
 from ._results import RESULTS, status_result
-from ._surface import AbstractSurface
 
 # --------------------------------------------------------------- growth vector
 
@@ -27,37 +26,23 @@ def default_rtol(dtype) -> float:
     return math.sqrt(eps(dtype))
 
 
-class _ChartView(AbstractSurface):
-    """One chart of a surface as a one-chart surface: static chart dispatch (no
-    `lax.switch`) inside the nested jvps, which halves their compile time."""
-
-    surface: AbstractSurface
-    chart: int = eqx.field(static=True)
-
-    @property
-    def num_charts(self) -> int:
-        return 1
-
-    def domain(self, i):
-        return self.surface.domain(self.chart)
-
-    def orientation(self, i):
-        return self.surface.orientation(self.chart)
-
-    def _embed(self, q, i):
-        return self.surface._embed(q, self.chart)
-
-
-def _static_pair(pair: ContactPair, charts) -> tuple[ContactPair, Array] | None:
-    """`(pair restricted to the given charts, charts (0, 0))` when `charts` is
-    concrete, else None."""
+def static_charts(charts) -> tuple[int, int] | None:
+    """`charts` (2,) as a tuple of Python ints when known at trace time, else None:
+    passed as a static argument of a jitted program, it keeps the chart dispatch
+    static inside the nested jvps of the brackets (no `lax.switch` over the atlas,
+    which roughly doubles their compile time)."""
     if isinstance(charts, jax.core.Tracer):
         return None
     c1, c2 = (int(c) for c in np.asarray(charts))
-    if pair.is_disk:
-        return pair, jnp.zeros(2, jnp.int32)
-    view = ContactPair(_ChartView(pair.obj1, c1), _ChartView(pair.obj2, c2))
-    return view, jnp.zeros(2, jnp.int32)
+    return c1, c2
+
+
+def as_charts(charts) -> Array:
+    """Inverse of `static_charts` inside the program: a tuple stays a NumPy array
+    (`Config` then dispatches statically), a traced array stays traced."""
+    if isinstance(charts, tuple):
+        return np.asarray(charts, np.int32)
+    return charts
 
 
 def _pair_fields(pair: ContactPair, charts: Array) -> Callable:
@@ -124,6 +109,7 @@ class GrowthVector(eqx.Module):
 
 
 def _growth(pair, coords, charts, depth: int, rtol):
+    charts = as_charts(charts)
     fields = _pair_fields(pair, charts)
     frame, scales = _frame_function(fields, 2, depth)(coords)
     _, _, _, degree = _hall_indices(2, depth)
@@ -169,16 +155,11 @@ def growth_vector(
     cfg = pair.config(p)
     dtype = cfg.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else rtol
-    static = _static_pair(pair, cfg.charts)
-    if static is None:
-        frame, scales, svs, ranks, status = _growth_jit(
-            pair, cfg.coords, cfg.charts, depth, rtol_
-        )
-    else:
-        frame, scales, svs, ranks, _ = _growth_jit(
-            static[0], cfg.coords, static[1], depth, rtol_
-        )
-        status = pair.status(cfg)
+    static = static_charts(cfg.charts)
+    charts = cfg.charts if static is None else static
+    frame, scales, svs, ranks, status = _growth_jit(
+        pair, cfg.coords, charts, depth, rtol_
+    )
     result = status_result(status)
     if throw:
         ranks = result.error_if(ranks, result != RESULTS.successful)
@@ -272,9 +253,9 @@ def _regularity(pair: ContactPair, cfg: Config) -> Array:
     ~0 near a chart singularity."""
     if pair.is_disk:
         return jnp.ones((), cfg.coords.dtype)
-    g1 = local_geometry(pair.obj1, cfg.u1, cfg.chart1)
-    g2 = local_geometry(pair.obj2, cfg.u2, cfg.chart2)
-    return jnp.minimum(g1.normal_scale, g2.normal_scale)
+    s1 = pair.obj1.frame(cfg.u1, cfg.chart1).normal_scale
+    s2 = pair.obj2.frame(cfg.u2, cfg.chart2).normal_scale
+    return jnp.minimum(s1, s2)
 
 
 _CHUNK = 256
@@ -304,10 +285,13 @@ def _broadcast_pair(pair, n: int):
     )
 
 
-def _evaluate(pairs, coords, charts, depth: int, rtol: float, chunk: int = _CHUNK):
+def _evaluate(
+    pairs, coords, charts, depth: int, rtol: float, chunk: int = _CHUNK, bar=None
+):
     """Growth data at `coords[i], charts[i]` for the pair `pairs[i]` (a pair whose
     array leaves carry a leading batch axis). Runs in fixed-size chunks so that
-    every call with the same kind of pair reuses one compiled program."""
+    every call with the same kind of pair reuses one compiled program; `bar` (a
+    `MeterLoop`) counts the configurations done."""
     n = coords.shape[0]
     pad = (-n) % chunk
 
@@ -324,6 +308,8 @@ def _evaluate(pairs, coords, charts, depth: int, rtol: float, chunk: int = _CHUN
                 jax.tree_util.tree_map(sl, pairs), sl(coords), sl(charts), depth, rtol
             )
         )
+        if bar is not None:
+            bar.update(min(chunk, n - start))
     return jax.tree_util.tree_map(
         lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs
     )
@@ -343,7 +329,8 @@ class ControllabilityReport(eqx.Module):
       rank n < dim P: the reachable set from any p0 is the n-dimensional integral
       manifold through it), `"varying"` (rank below dim P and not constant).
     - `dim`, `depth`, `words` (static); `generic_rank` and `generic_growth`
-      (the most common final rank and growth vector); `leaf_dim` (= generic rank).
+      (the largest final rank sampled, and the most common growth vector among the
+      samples of that rank); `leaf_dim` (= generic rank).
     - `coords` (S, n), `charts` (S, 2), `ranks` (S, depth), `smallest` (S,): the
       dim-P-th scaled singular value (0 if the frame has fewer columns).
     - `drops`: indices of the samples whose final rank is below `generic_rank`.
@@ -430,6 +417,7 @@ def controllability(
     margin: float = 0.02,
     singular_margin: float = 1e-2,
     extent: float = 1.0,
+    progress_meter: Any = None,
 ) -> ControllabilityReport:
     """Existence of motion for a pair: the paper's Algorithm 3.1 over sampled
     configurations (MATH.md section 4).
@@ -439,6 +427,8 @@ def controllability(
     jitted call, skips samples near a chart singularity (`normal_scale <
     singular_margin`) or invalid ones, and classifies the ranks (see
     `jr.ControllabilityReport`). Works for the disk (dim P = 4).
+    `progress_meter` (a diffrax progress meter, default none) counts the sampled
+    configurations evaluated.
 
     **Example:** `print(jr.controllability(jr.ContactPair(jr.Sphere(), jr.Plane())))`
     says the ball can reach every configuration (growth vector (2, 3, 5)).
@@ -446,9 +436,10 @@ def controllability(
     cfg = sample_configs(pair, num_samples, seed, margin=margin, extent=extent)
     rtol_ = default_rtol(cfg.coords.dtype) if rtol is None else float(rtol)
     n = cfg.coords.shape[0]
-    _, _, smallest_sv, ranks, status, reg = _evaluate(
-        _broadcast_pair(pair, n), cfg.coords, cfg.charts, int(depth), rtol_
-    )
+    with MeterLoop(as_meter(progress_meter, "controllability"), n) as bar:
+        _, _, smallest_sv, ranks, status, reg = _evaluate(
+            _broadcast_pair(pair, n), cfg.coords, cfg.charts, int(depth), rtol_, bar=bar
+        )
     keep = (status == 0) & (reg >= singular_margin)
     coords = np.asarray(cfg.coords)[keep]
     charts = np.asarray(cfg.charts)[keep]
@@ -467,11 +458,12 @@ def controllability(
 def _report(pair, depth, ranks, coords, charts, smallest, keep):
     dim = pair.dim
     final = ranks[:, -1]
-    rows, counts = np.unique(ranks, axis=0, return_counts=True)
+    # The rank can only drop on a closed set of configurations, so the generic rank
+    # is the largest one sampled; its growth vector is the most common one among
+    # the samples that reach it.
+    generic_rank = int(final.max())
+    rows, counts = np.unique(ranks[final == generic_rank], axis=0, return_counts=True)
     generic_growth = tuple(int(r) for r in rows[np.argmax(counts)])
-    generic_rank = generic_growth[-1]
-    if generic_rank < int(final.max()):
-        generic_rank = int(final.max())
     drops = np.nonzero(final < generic_rank)[0]
     if np.all(final == dim):
         verdict = "controllable"

@@ -13,7 +13,14 @@ import optimistix as optx
 from ._brackets import _frame_function, hall_basis, word_str
 from ._contact import Config, ContactPair
 from ._misc import safe_norm, wrap_angle
-from ._rank import _broadcast_pair, _evaluate, _pair_fields, _static_pair, default_rtol
+from ._rank import (
+    _broadcast_pair,
+    _evaluate,
+    _pair_fields,
+    as_charts,
+    default_rtol,
+    static_charts,
+)
 from ._results import RESULTS, result_message, status_result
 
 # ------------------------------------------------------------------ reachability
@@ -137,14 +144,16 @@ def reachability(
     delta = np.array(cfgf.coords - cfg0.coords)
     delta[-1] = float(wrap_angle(delta[-1]))
     guess = np.linalg.lstsq(np.asarray(frame[0][:, idx]), delta, rcond=None)[0]
-    view, charts0 = _static_pair(pair, cfg0.charts)
+    charts0 = static_charts(cfg0.charts)
+    charts0 = cfg0.charts if charts0 is None else charts0
     t_best, res_best, closest_best = None, math.inf, None
     for start in (guess, np.zeros(rank)):
         t, res, closest = _leaf_search(
-            view,
+            pair,
             tuple(idx),
             int(depth),
-            Config(cfg0.coords, charts0),
+            cfg0.coords,
+            charts0,
             target,
             jnp.asarray(start, dtype),
             int(ode_steps),
@@ -171,8 +180,10 @@ def reachability(
 
 
 @eqx.filter_jit
-def _leaf_search(pair, idx, depth, cfg0, target, t0, ode_steps):
-    charts0 = cfg0.charts
+def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
+    # `charts0`: a tuple of ints (static: the brackets dispatch to those charts
+    # directly) or a traced (2,) array.
+    charts0 = as_charts(charts0)
     columns = jnp.asarray(idx)
     if max(idx) < 2:
 
@@ -192,7 +203,7 @@ def _leaf_search(pair, idx, depth, cfg0, target, t0, ode_steps):
             0.0,
             1.0,
             1.0 / ode_steps,
-            cfg0.coords,
+            coords0,
             args=t,
             stepsize_controller=dfx.ConstantStepSize(),
             max_steps=ode_steps,

@@ -22,6 +22,15 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
 from ._custom_types import ChartIndex, Coords, Point
+from ._forms import (
+    Geometry,
+    PointFrame,
+    autodiff_jacobian,
+    autodiff_jet,
+    forms_from_jet,
+    frame_from_jacobian,
+    jet_from_columns,
+)
 from ._misc import as_float, safe_norm
 
 _INF = math.inf
@@ -115,11 +124,26 @@ def _check_point(point) -> Array:
 
 
 class AbstractSurface(eqx.Module):
-    """A surface given by an atlas of charts.
+    """A surface given by an atlas of charts, and the owner of its local geometry.
 
     Subclasses implement `num_charts`, `domain(i)`, `orientation(i)` and
-    `_embed(q, i)` for a static chart index `i`; they may override `inverse` with a
-    closed form (the default projects a point onto a chart by Gauss-Newton).
+    `_embed(q, i)` for a static chart index `i`. They may override, for a static
+    `i`, the hooks the library reads local geometry through (each has a generic
+    default built from `_embed`):
+
+    - `_jet(q, i)`: `(f, J, H)`, the chart and its first and second derivatives
+      (default: nested forward-mode autodiff);
+    - `_frame(q, i)`: a `jr.PointFrame`, the point, Gaussian frame and regularity
+      from first derivatives only (default: two jvps of `_embed`);
+    - `_geometry(q, i)`: a `jr.Geometry`, the frame and forms (default: the formulas
+      of MATH.md section 1 applied to `_jet`);
+    - `inverse(point, chart)` with a closed form (default: Gauss-Newton).
+
+    The public methods (`embed`, `jet`, `frame`, `local_geometry`, `inverse`) take
+    `(q, chart)` with a Python int chart (calls the hook for that chart) or a traced
+    integer (`lax.switch` over the atlas), through one dispatch (`_chart_switch`).
+    Lifts, brackets, poses and planners read geometry only through them, so a
+    surface that overrides a hook gets its fast path everywhere.
     """
 
     @property
@@ -166,6 +190,8 @@ class AbstractSurface(eqx.Module):
         with an invertible relative curvature at every configuration."""
         return False
 
+    # ------------------------------------------------------- local geometry hooks
+
     def _jet(self, q: Coords, i: int) -> tuple[Point, Array, Array]:
         """`(f, J, H)` of chart `i` at `q`: the point (3,), `J = [f_u f_v]` (3, 2)
         and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2). Default: nested forward-mode
@@ -174,39 +200,62 @@ class AbstractSurface(eqx.Module):
         """
         return autodiff_jet(lambda q: self._embed(q, i), q)
 
-    @property
-    def _has_closed_form_geometry(self) -> bool:
-        """Whether `_closed_form_geometry` is implemented (static)."""
-        return False
+    def _frame(self, q: Coords, i: int) -> PointFrame:
+        """Point, Gaussian frame and `normal_scale` of chart `i` at `q` from first
+        derivatives only (poses and contact solvers differentiate this once more,
+        so it should not carry the second derivatives). Default: two jvps of
+        `_embed`; the sphere and the plane override it with closed forms."""
+        point, jac = autodiff_jacobian(lambda q: self._embed(q, i), q)
+        return frame_from_jacobian(point, jac, float(self.orientation(i)))
 
-    def _closed_form_geometry(self, q: Coords, i: int) -> tuple:
-        """Closed form of the whole local geometry of chart `i` (only called when
-        `_has_closed_form_geometry`): a tuple `(point, frame, metric, curvature,
-        torsion, jacobian, normal_scale)` as in `jr.Geometry`."""
-        raise NotImplementedError
+    def _geometry(self, q: Coords, i: int) -> Geometry:
+        """Frame and forms of chart `i` at `q` (MATH.md section 1). Default: the
+        generic formulas applied to `_jet`; the sphere and the plane override it
+        with closed forms. An override must agree with the default (tests check
+        every built-in)."""
+        val, jac, hess = self._jet(q, i)
+        return forms_from_jet(val, jac, hess, float(self.orientation(i)))
 
     # ---------------------------------------------------------------- public API
 
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
         """The point `f_chart(q)` in R^3, in the body's own frame. Shape (3,)."""
         _check_chart(self, chart)
-        q = _check_q(q)
-        if isinstance(chart, (int, np.integer)):
-            return self._embed(q, int(chart))
-        if self.num_charts == 1:
-            return self._embed(q, 0)
-        branches = [lambda q, i=i: self._embed(q, i) for i in range(self.num_charts)]
-        return jax.lax.switch(jnp.clip(chart, 0, self.num_charts - 1), branches, q)
+        return _chart_switch(self, chart, self._embed, _check_q(q))
+
+    def jet(self, q: Coords, chart: ChartIndex = 0) -> tuple[Point, Array, Array]:
+        """`(f, J, H)` of the chart at `q`: the point (3,), `J = [f_u f_v]` (3, 2)
+        and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2) (the surface's `_jet`)."""
+        _check_chart(self, chart)
+        return _chart_switch(self, chart, self._jet, _check_q(q))
+
+    def frame(self, q: Coords, chart: ChartIndex = 0) -> PointFrame:
+        """First-order local data at `q`: a `jr.PointFrame` (point (3,), Gaussian
+        frame `[x y n]` (3, 3), `normal_scale`), the same frame as
+        `local_geometry` at a lower cost. No value checks (see `jr.geometry`).
+
+        **Example:** `jr.Sphere(2.0).frame(jnp.zeros(2)).frame[:, 2]` is the
+        outward normal `(1, 0, 0)`."""
+        _check_chart(self, chart)
+        return _chart_switch(self, chart, self._frame, _check_q(q))
+
+    def local_geometry(self, q: Coords, chart: ChartIndex = 0) -> Geometry:
+        """The `jr.Geometry` (frame, metric, curvature, torsion, ...) at `q` in
+        `chart` (MATH.md section 1), without value checks: for code that reports
+        singular points itself (lifts, result codes). `jr.geometry(surface, q,
+        chart)` is the checked version."""
+        _check_chart(self, chart)
+        return _chart_switch(self, chart, self._geometry, _check_q(q))
 
     def orientation_sign(self, chart: ChartIndex, dtype=None) -> Array:
         signs = [self.orientation(i) for i in range(self.num_charts)]
-        if isinstance(chart, (int, np.integer)):
-            return jnp.asarray(signs[int(chart)], dtype=dtype)
+        if _static_chart(chart) is not None:
+            return jnp.asarray(signs[_static_chart(chart)], dtype=dtype)
         return jnp.asarray(signs, dtype=dtype)[chart]
 
     def _domain_arrays(self, chart: ChartIndex, dtype) -> tuple[Array, Array]:
-        if isinstance(chart, (int, np.integer)):
-            lo, hi = self.domain(int(chart))
+        if _static_chart(chart) is not None:
+            lo, hi = self.domain(_static_chart(chart))
             return jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
         los = jnp.asarray([self.domain(i)[0] for i in range(self.num_charts)], dtype)
         his = jnp.asarray([self.domain(i)[1] for i in range(self.num_charts)], dtype)
@@ -235,13 +284,8 @@ class AbstractSurface(eqx.Module):
         on the surface inside the chart). Default: grid start + Gauss-Newton
         (optimistix), for user atlases without a closed-form inverse."""
         _check_chart(self, chart)
-        point = _check_point(point)
-        if isinstance(chart, (int, np.integer)):
-            return _project_to_chart(self, point, int(chart))
-        branches = [
-            lambda x, i=i: _project_to_chart(self, x, i) for i in range(self.num_charts)
-        ]
-        return jax.lax.switch(chart, branches, point)
+        project = lambda x, i: _project_to_chart(self, x, i)
+        return _chart_switch(self, chart, project, _check_point(point))
 
     def transition(self, q: Coords, src: ChartIndex, dst: ChartIndex) -> Coords:
         """The transition map: coordinates in chart `dst` of the point `f_src(q)`."""
@@ -265,24 +309,35 @@ class AbstractSurface(eqx.Module):
         return best, qs[best]
 
 
-def autodiff_jet(f: Callable, q: Coords) -> tuple[Point, Array, Array]:
-    """`(f, J, H)` of `f: R^2 -> R^3` at `q` from one nested forward pass."""
-    basis = jnp.eye(2, dtype=q.dtype)
+def _static_chart(chart: ChartIndex) -> int | None:
+    """`chart` as a Python int when it is known at trace time (a Python or NumPy
+    integer, or a 0-d NumPy integer array), else None."""
+    if isinstance(chart, (int, np.integer)) and not isinstance(chart, bool):
+        return int(chart)
+    if (
+        isinstance(chart, np.ndarray)
+        and chart.shape == ()
+        and np.issubdtype(chart.dtype, np.integer)
+    ):
+        return int(chart)
+    return None
 
-    def first(q):
-        val, jac = jax.vmap(lambda t: jax.jvp(f, (q,), (t,)), out_axes=(None, 1))(basis)
-        return jac, (val, jac)
 
-    hess, (val, jac) = jax.jacfwd(first, has_aux=True)(q)
-    return val, jac, hess
+def _chart_switch(surface: AbstractSurface, chart: ChartIndex, fn: Callable, x):
+    """`fn(x, i)` in the chart `chart`: the one chart dispatch of jaxroll.
 
-
-def _jet_from_columns(f, fu, fv, fuu, fuv, fvv):
-    jac = jnp.stack([fu, fv], axis=1)
-    hess = jnp.stack(
-        [jnp.stack([fuu, fuv], axis=1), jnp.stack([fuv, fvv], axis=1)], axis=1
-    )
-    return f, jac, hess
+    A chart known at trace time (see `_static_chart`), or a one-chart atlas, calls
+    `fn` for that chart directly (nothing to switch over inside nested jvps); a
+    traced index switches over the atlas with `lax.switch`. An out-of-range traced
+    index is clamped here; its domain is empty (`_domain_arrays`), so status
+    functions report the point as outside."""
+    i = _static_chart(chart)
+    if i is not None:
+        return fn(x, i)
+    if surface.num_charts == 1:
+        return fn(x, 0)
+    branches = [lambda x, i=i: fn(x, i) for i in range(surface.num_charts)]
+    return jax.lax.switch(jnp.clip(chart, 0, surface.num_charts - 1), branches, x)
 
 
 def _finite_box(surface: AbstractSurface, i: int, clip: float = 10.0):
@@ -349,27 +404,45 @@ def _sphere_jet(q, i, a, b, c):
         fvv = jnp.stack([a * cu * cv, z, -c * cu * sv])
     # Both charts are f(u, v) with f_uu = -f componentwise up to the axis scales.
     fuu = -f
-    return _jet_from_columns(f, fu, fv, fuu, fuv, fvv)
+    return jet_from_columns(f, fu, fv, fuu, fuv, fvv)
 
 
-def _sphere_geometry(q, i, r):
-    """Closed-form geometry of a sphere's chart `i` (MATH.md section 1): the outward
-    normal is `f / r`, `x = f_u / r`, `y = n x x`, `K = I / r`,
-    `M = diag(r, +-r cos u)` (+ in chart 0; - in chart 1, whose normal is flipped
-    outward) and `T = (0, -tan(u) / r)` in both charts."""
-    f, jac, _ = _sphere_jet(q, i, r, r, r)
+def _sphere_frame(q, i, r) -> PointFrame:
+    """Closed-form first-order data of a sphere's chart `i`: both charts have
+    `|f_u| = r`, the outward normal `n = f / r` and `x = f_u / r`, and
+    `normal_scale = |cos u|`."""
+    cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
+    if i == 0:
+        n = jnp.stack([cu * cv, -cu * sv, su])
+        x = jnp.stack([-su * cv, su * sv, cu])
+    else:
+        n = jnp.stack([-cu * cv, su, cu * sv])
+        x = jnp.stack([su * cv, cu, -su * sv])
+    frame = jnp.stack([x, jnp.cross(n, x), n], axis=1)
+    return PointFrame(point=r * n, frame=frame, normal_scale=jnp.abs(cu))
+
+
+def _sphere_geometry(q, i, r) -> Geometry:
+    """Closed-form geometry of a sphere's chart `i` (MATH.md section 1): the frame
+    of `_sphere_frame`, `K = I / r`, `M = diag(r, +-r cos u)` (+ in chart 0; - in
+    chart 1, whose normal is flipped outward) and `T = (0, -tan(u) / r)` in both
+    charts."""
+    first = _sphere_frame(q, i, r)
+    _, jac, _ = _sphere_jet(q, i, r, r, r)
     cu, su = jnp.cos(q[0]), jnp.sin(q[0])
-    n = f / r
-    x = jac[:, 0] / r
-    y = jnp.cross(n, x)
     zero = jnp.zeros_like(cu)
     sign = 1.0 if i == 0 else -1.0
     metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
-    curvature = jnp.eye(2, dtype=q.dtype) / r
     cu_safe = jnp.where(cu == 0, 1.0, cu)
-    torsion = jnp.stack([zero, -su / (r * cu_safe)])
-    frame = jnp.stack([x, y, n], axis=1)
-    return f, frame, metric, curvature, torsion, jac, jnp.abs(cu)
+    return Geometry(
+        point=first.point,
+        frame=first.frame,
+        metric=metric,
+        curvature=jnp.eye(2, dtype=q.dtype) / r,
+        torsion=jnp.stack([zero, -su / (r * cu_safe)]),
+        jacobian=jac,
+        normal_scale=first.normal_scale,
+    )
 
 
 def _sphere_inverse(point, i, a, b, c):
@@ -426,18 +499,17 @@ class Sphere(AbstractSurface):
         r = self.radius.astype(q.dtype)
         return _sphere_jet(q, i, r, r, r)
 
-    @property
-    def _has_closed_form_geometry(self) -> bool:
-        return True
+    def _frame(self, q, i):
+        return _sphere_frame(q, i, self.radius.astype(q.dtype))
 
-    def _closed_form_geometry(self, q, i):
+    def _geometry(self, q, i):
         return _sphere_geometry(q, i, self.radius.astype(q.dtype))
 
     def inverse(self, point, chart=0):
         point = _check_point(point)
         r = self.radius.astype(point.dtype)
         return _chart_switch(
-            self, chart, lambda i, x: _sphere_inverse(x, i, r, r, r), point
+            self, chart, lambda x, i: _sphere_inverse(x, i, r, r, r), point
         )
 
 
@@ -484,7 +556,7 @@ class Ellipsoid(AbstractSurface):
         point = _check_point(point)
         axes = self._axes(point.dtype)
         return _chart_switch(
-            self, chart, lambda i, x: _sphere_inverse(x, i, *axes), point
+            self, chart, lambda x, i: _sphere_inverse(x, i, *axes), point
         )
 
 
@@ -509,21 +581,23 @@ class Plane(AbstractSurface):
         eye = jnp.eye(3, 2, dtype=q.dtype)
         return self._embed(q, i), eye, jnp.zeros((3, 2, 2), q.dtype)
 
-    @property
-    def _has_closed_form_geometry(self) -> bool:
-        return True
+    def _frame(self, q, i):
+        return PointFrame(
+            point=self._embed(q, i),
+            frame=jnp.eye(3, dtype=q.dtype),
+            normal_scale=jnp.ones((), q.dtype),
+        )
 
-    def _closed_form_geometry(self, q, i):
+    def _geometry(self, q, i):
         dtype = q.dtype
-        eye2 = jnp.eye(2, dtype=dtype)
-        return (
-            self._embed(q, i),
-            jnp.eye(3, dtype=dtype),
-            eye2,
-            jnp.zeros((2, 2), dtype),
-            jnp.zeros((2,), dtype),
-            jnp.eye(3, 2, dtype=dtype),
-            jnp.ones((), dtype),
+        return Geometry(
+            point=self._embed(q, i),
+            frame=jnp.eye(3, dtype=dtype),
+            metric=jnp.eye(2, dtype=dtype),
+            curvature=jnp.zeros((2, 2), dtype),
+            torsion=jnp.zeros((2,), dtype),
+            jacobian=jnp.eye(3, 2, dtype=dtype),
+            normal_scale=jnp.ones((), dtype),
         )
 
     def inverse(self, point, chart=0):
@@ -592,13 +666,13 @@ class Torus(AbstractSurface):
         fuu = jnp.stack([-w * cu, -w * su, z])
         fuv = jnp.stack([r * sv * su, -r * sv * cu, z])
         fvv = jnp.stack([-r * cv * cu, -r * cv * su, -r * sv])
-        return _jet_from_columns(f, fu, fv, fuu, fuv, fvv)
+        return jet_from_columns(f, fu, fv, fuu, fuv, fvv)
 
     def inverse(self, point, chart=0):
         point = _check_point(point)
         R = self.R.astype(point.dtype)
 
-        def inv(i, x):
+        def inv(x, i):
             rho = safe_norm(x[:2])
             u = jnp.arctan2(x[1], x[0])
             v = jnp.arctan2(x[2], rho - R)
@@ -640,20 +714,13 @@ class Cylinder(AbstractSurface):
         fv = jnp.stack([z, z, one])
         zero3 = jnp.stack([z, z, z])
         fuu = jnp.stack([-r * cu, -r * su, z])
-        return _jet_from_columns(f, fu, fv, fuu, zero3, zero3)
+        return jet_from_columns(f, fu, fv, fuu, zero3, zero3)
 
     def inverse(self, point, chart=0):
-        def inv(i, x):
+        def inv(x, i):
             return jnp.stack([_wrap(jnp.arctan2(x[1], x[0]) - i * jnp.pi), x[2]])
 
         return _chart_switch(self, chart, inv, _check_point(point))
-
-
-def _chart_switch(surface, chart, fn: Callable, x):
-    if isinstance(chart, (int, np.integer)):
-        return fn(int(chart), x)
-    branches = [lambda x, i=i: fn(i, x) for i in range(surface.num_charts)]
-    return jax.lax.switch(chart, branches, x)
 
 
 # ---------------------------------------------------------------- user surfaces
@@ -681,7 +748,9 @@ class ParametricSurface(AbstractSurface):
     point of shape (3,), on the open box `lower < q < upper`. `params` is a pytree of
     arrays (differentiable, vmappable). If `f_u x f_v` points into the body, pass
     `flip_normal=True`. An optional `inverse(point) -> q` gives a closed-form
-    projection; otherwise `inverse`/transition maps use Gauss-Newton.
+    projection; otherwise `inverse`/transition maps use Gauss-Newton. Pass
+    `flat=True` if `fn` is the isometric chart `(u, v) -> (u, v, 0)` of the plane
+    (the `flat` capability: planners may then use Algorithm 4.1's routes).
 
     **Example:** a paraboloid cap
     `jr.ParametricSurface(lambda q: jnp.stack([q[0], q[1], q[0]**2 + q[1]**2/2]),
@@ -694,6 +763,7 @@ class ParametricSurface(AbstractSurface):
     upper: tuple[float, float] = eqx.field(static=True)
     flip_normal: bool = eqx.field(static=True)
     inverse_fn: Callable | None = eqx.field(static=True)
+    is_flat: bool = eqx.field(static=True)
 
     def __init__(
         self,
@@ -704,6 +774,7 @@ class ParametricSurface(AbstractSurface):
         *,
         flip_normal: bool = False,
         inverse: Callable | None = None,
+        flat: bool = False,
     ):
         if not callable(fn):
             raise TypeError(f"ParametricSurface: `fn` must be callable, got {fn!r}.")
@@ -712,7 +783,12 @@ class ParametricSurface(AbstractSurface):
         self.lower, self.upper = _check_bounds(lower, upper, "ParametricSurface")
         self.flip_normal = bool(flip_normal)
         self.inverse_fn = inverse
+        self.is_flat = bool(flat)
         _check_user_fn(self)
+
+    @property
+    def flat(self) -> bool:
+        return self.is_flat
 
     @property
     def num_charts(self) -> int:
@@ -764,11 +840,23 @@ class Atlas(AbstractSurface):
     Transition maps are computed by the library (the charts' `inverse`, Gauss-Newton
     on the embedding when no closed form is given). All charts must be oriented
     outward (pass `flip_normal=True` to those whose `f_u x f_v` points inward).
+
+    The capabilities may be declared: `strictly_convex=True` for a closed, strictly
+    convex body; `sphere_radius=r` for a round sphere of radius `r` centred at the
+    body origin in the paper's two charts (MATH.md section 1).
     """
 
     charts: tuple[AbstractSurface, ...]
+    is_strictly_convex: bool = eqx.field(static=True)
+    radius: Array | None
 
-    def __init__(self, charts: Sequence[AbstractSurface]):
+    def __init__(
+        self,
+        charts: Sequence[AbstractSurface],
+        *,
+        strictly_convex: bool = False,
+        sphere_radius: ArrayLike | None = None,
+    ):
         charts = tuple(charts)
         if not charts:
             raise ValueError("Atlas: needs at least one chart.")
@@ -779,6 +867,20 @@ class Atlas(AbstractSurface):
                     f"jr.ParametricSurface, got {type(c).__name__}."
                 )
         self.charts = charts
+        self.is_strictly_convex = bool(strictly_convex) or sphere_radius is not None
+        self.radius = (
+            None
+            if sphere_radius is None
+            else _positive_param("sphere_radius", sphere_radius, "Atlas")
+        )
+
+    @property
+    def strictly_convex(self) -> bool:
+        return self.is_strictly_convex
+
+    @property
+    def sphere_radius(self) -> Array | None:
+        return self.radius
 
     @property
     def num_charts(self) -> int:
@@ -796,14 +898,13 @@ class Atlas(AbstractSurface):
     def _jet(self, q, i):
         return self.charts[i]._jet(q, 0)
 
-    @property
-    def _has_closed_form_geometry(self) -> bool:
-        return all(c._has_closed_form_geometry for c in self.charts)
+    def _frame(self, q, i):
+        return self.charts[i]._frame(q, 0)
 
-    def _closed_form_geometry(self, q, i):
-        return self.charts[i]._closed_form_geometry(q, 0)
+    def _geometry(self, q, i):
+        return self.charts[i]._geometry(q, 0)
 
     def inverse(self, point, chart=0):
         return _chart_switch(
-            self, chart, lambda i, x: self.charts[i].inverse(x), _check_point(point)
+            self, chart, lambda x, i: self.charts[i].inverse(x), _check_point(point)
         )

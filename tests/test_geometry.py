@@ -367,26 +367,92 @@ BUILTINS = [
 ]
 
 
+def nested_jacfwd_jet(f, q):
+    """`(f, J, H)` by plain nested `jax.jacfwd`: independent of jaxroll's jets."""
+    return f(q), jax.jacfwd(f)(q), jax.jacfwd(jax.jacfwd(f))(q)
+
+
 @pytest.mark.parametrize("index", range(len(BUILTINS)))
 def test_explicit_jets_and_closed_forms_match_autodiff(index):
-    """The built-ins' hand-written `(f, J, H)` equal nested autodiff of their chart,
-    and a closed-form geometry (sphere, plane) equals the generic formulas of MATH.md
-    section 1 applied to the autodiff jet, in every chart."""
-    from jaxroll._geometry import _static_geometry, forms_from_jet
-    from jaxroll._surface import autodiff_jet
+    """Every built-in's `surface.jet` (hand-written where it has one) equals nested
+    autodiff of its chart, and `surface.local_geometry` (closed form on the sphere
+    and the plane) equals the generic formulas of MATH.md section 1 (tested against
+    sympy above) applied to the autodiff jet, in every chart."""
+    from jaxroll._forms import forms_from_jet
 
     surface, num_charts = BUILTINS[index]
     assert surface.num_charts == num_charts
     qs = random_q(8, seed=20 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5))
     for chart in range(num_charts):
         for q in jnp.asarray(qs):
-            ref = autodiff_jet(lambda q, c=chart: surface._embed(q, c), q)
-            for a, b in zip(surface._jet(q, chart), ref, strict=True):
+            ref = nested_jacfwd_jet(lambda q, c=chart: surface._embed(q, c), q)
+            for a, b in zip(surface.jet(q, chart), ref, strict=True):
                 close(a, b)
-            sign = surface.orientation_sign(chart, dtype=q.dtype)
-            generic = forms_from_jet(*ref, sign)
-            fast = _static_geometry(surface, q, chart)
+            generic = forms_from_jet(*ref, float(surface.orientation(chart)))
+            fast = surface.local_geometry(q, chart)
             for a, b in zip(
                 jax.tree.leaves(fast), jax.tree.leaves(generic), strict=True
             ):
                 close(a, b)
+
+
+@pytest.mark.parametrize("index", range(len(BUILTINS)))
+def test_first_order_frames_match_geometry(index):
+    """`surface.frame` (first derivatives only; closed form on the sphere and the
+    plane) gives the point, frame and `normal_scale` of `surface.local_geometry`,
+    and of the generic first-order route (`jr.AbstractSurface._frame`, two jvps of
+    the chart), in every chart of every built-in."""
+    surface, num_charts = BUILTINS[index]
+    qs = jnp.asarray(random_q(8, seed=40 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5)))
+    for chart in range(num_charts):
+        for q in qs:
+            first = surface.frame(q, chart)
+            geom = surface.local_geometry(q, chart)
+            generic = jr.AbstractSurface._frame(surface, q, chart)
+            for ref in (geom, generic):
+                close(first.point, ref.point)
+                close(first.frame, ref.frame)
+                close(first.normal_scale, ref.normal_scale)
+            # a right-handed orthonormal frame
+            close(first.frame.T @ first.frame, np.eye(3))
+            close(jnp.linalg.det(first.frame), 1.0)
+
+
+@pytest.mark.parametrize("index", range(len(BUILTINS)))
+def test_traced_and_static_chart_dispatch_agree(index):
+    """`embed`, `jet`, `frame`, `local_geometry` and `inverse` with a traced chart
+    index (`lax.switch` under jit and vmap) equal the static dispatch, per point."""
+    surface, num_charts = BUILTINS[index]
+    qs = jnp.asarray(random_q(6, seed=60 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5)))
+
+    def everything(q, chart):
+        point = surface.embed(q, chart)
+        return (
+            point,
+            surface.jet(q, chart),
+            surface.frame(q, chart),
+            surface.local_geometry(q, chart),
+            surface.inverse(point, chart),
+        )
+
+    traced = jax.jit(jax.vmap(everything, in_axes=(0, None)))
+    for chart in range(num_charts):
+        batch = traced(qs, jnp.asarray(chart, jnp.int32))
+        for k, q in enumerate(qs):
+            static = everything(q, chart)
+            for a, b in zip(
+                jax.tree.leaves(static),
+                jax.tree.leaves(jax.tree.map(lambda x, k=k: x[k], batch)),
+                strict=True,
+            ):
+                close(a, b)
+
+
+def test_out_of_range_traced_chart_is_outside():
+    """A traced chart index out of range reads as a point outside every chart."""
+    sphere = jr.Sphere(RHO)
+    q = jnp.array([0.2, 0.3])
+    dist = jax.jit(sphere.edge_distance)(q, jnp.asarray(5, jnp.int32))
+    assert not np.isfinite(float(dist)) and float(dist) < 0
+    with pytest.raises(ERRORS, match="outside the domain"):
+        jax.jit(lambda q, c: jr.geometry(sphere, q, c))(q, jnp.asarray(5, jnp.int32))
