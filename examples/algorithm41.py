@@ -81,7 +81,7 @@ def main(argv=None) -> dict:
     p0s, pfs = random_configs(rng, n), random_configs(rng, n)
     plans = jr.plan_many(pair, jnp.asarray(p0s), jnp.asarray(pfs))
     err = np.asarray(plans.error)
-    ok = np.asarray(plans.result._value) == 0
+    ok = np.asarray(plans.result == jr.RESULTS.successful)
     print(
         f"\nbatched: {n} random plans in one program, {ok.mean():.1%} converged, "
         f"median error {np.median(err):.1e}, max {err.max():.1e}, median length "

@@ -75,7 +75,7 @@ def main(argv=None) -> dict:
             c, d, m = score(tr.final_state, tr.final_charts)
             for lst, x in zip((closure, dpsi, miss), (c, d, m), strict=True):
                 lst.append(np.asarray(x))
-            ok.append(np.asarray(tr.result._value) == 0)
+            ok.append(np.asarray(tr.result == jr.RESULTS.successful))
             bar.update(len(c))
     elapsed = time.perf_counter() - t0
     closure, dpsi, miss, ok = map(np.concatenate, (closure, dpsi, miss, ok))

@@ -334,13 +334,13 @@ def test_fuzz_lift_result_codes(tally):
         p0s, batch, kinds = bad_lift_batch(rng)
         t0 = time.perf_counter()
         traj = jr.lift_many(BALL_PLANE, p0s, batch, throw=False)
-        codes = np.asarray(traj.result._value)
+        codes = jr.result_name(traj.result)
         if tally.timed(time.perf_counter() - t0):
             tally.add("lift", "hang", LIFT_BATCH)
         final = np.asarray(traj.final_state)
         for code, kind, row in zip(codes, kinds, final, strict=True):
-            want = getattr(jr.RESULTS, LIFT_KINDS[kind])._value
-            if code == jr.RESULTS.successful._value:
+            want = LIFT_KINDS[kind]
+            if code == "successful":
                 outcome = "silent_accept" if np.all(np.isfinite(row)) else "silent_nan"
                 tally.add("lift", outcome, detail=kind)
             elif code != want:

@@ -535,18 +535,16 @@ def test_batch_isolation(bad, seed):
             charts.at[i].set(ch),
             vertices.at[i].set(v),
         )
-        expected[i] = getattr(jr.RESULTS, name)._value
+        expected[i] = name
     out = BATCHED(jr.Config(coords, charts), vertices)
-    codes = np.asarray(out.result._value)
+    codes = jr.result_name(out.result)
     for i, code in expected.items():
         assert codes[i] == code, (i, codes[i], code)
     good = np.setdiff1d(np.arange(BATCH), list(expected))
-    assert np.all(codes[good] == jr.RESULTS.successful._value)
+    assert np.all(codes[good] == "successful")
     final = np.asarray(out.final_state)
     assert np.all(np.isfinite(final[good]))
-    nonfinite = [
-        i for i, c in expected.items() if c == jr.RESULTS.nonfinite_input._value
-    ]
+    nonfinite = [i for i, c in expected.items() if c == "nonfinite_input"]
     assert np.all(np.isnan(final[nonfinite]))
     # Good elements equal their solo solves: the neighbours of each bad element and
     # a few others.
