@@ -208,7 +208,7 @@ class AbstractPlanner(eqx.Module):
                     f"{type(self).__name__}: `{name}` must be a positive number or "
                     f"None (the dtype's default), got {value!r}."
                 )
-        _check_int(self, "n_save", 2)
+        _check_int(self, "n_save", 1)
         _check_int(self, "max_steps", 1)
 
     def _options(self, dtype) -> tuple:
