@@ -21,10 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import optimistix as optx
 from jaxtyping import Array
 
 from .._checks import config_error
 from .._contact import Config, ContactPair, as_config
+from .._curves import FourierLoop
+from .._lift import lift, rechart
 from .._misc import rotation_residual, wrap_angle
 from .._results import RESULTS
 
@@ -52,10 +55,125 @@ class LoopDesign(eqx.Module):
     result: RESULTS
 
 
-def _lift(*args, **kwargs):
-    from .._lift import lift
+class _DesignProblem(eqx.Module):
+    """One `design_loop` problem: the pair, start and goal (traced arrays) and the
+    options that shape the program (static), so that the module-level programs
+    below compile once per pair structure and options, not once per call."""
 
-    return lift(*args, **kwargs)
+    pair: ContactPair
+    p0: Config
+    pf: Config | None  # target mode
+    delta: Array | None  # holonomy mode
+    harmonics: int = eqx.field(static=True)
+    rtol: float | None = eqx.field(static=True)
+    atol: float | None = eqx.field(static=True)
+    length_weight: float = eqx.field(static=True)
+
+    def unpack(self, theta) -> FourierLoop:
+        h = self.harmonics
+        a, b = theta[: 2 * h], theta[2 * h :]
+        return FourierLoop(self.p0.u2, a.reshape(h, 2), b.reshape(h, 2))
+
+    def run(self, theta, n_save=2):
+        return lift(
+            self.pair,
+            self.p0,
+            self.unpack(theta),
+            on="obj2",
+            rtol=self.rtol,
+            atol=self.atol,
+            n_save=n_save,
+            throw=False,
+        )
+
+    def residual(self, theta):
+        """The constraints at the loop's end, and its lift: for a target, obj1's
+        contact point and rotation residual against the target's (6,); for a
+        holonomy, the contact point against the start's and the psi error (4,)."""
+        pair, tr = self.pair, self.run(theta)
+        end = tr.final
+        _, c1, _, _ = pair.contact_frames(end)
+        if self.pf is not None:
+            _, c1_f, _, _ = pair.contact_frames(self.pf)
+            rot_f = pair.pose(self.pf, check=False)[:3, :3]
+            rot = rotation_residual(pair.pose(end, check=False)[:3, :3], rot_f)
+            return jnp.concatenate([c1 - c1_f, rot]), tr
+        _, c1_0, _, _ = pair.contact_frames(self.p0)
+        hol = _holonomy_of(pair, self.p0, end)
+        return jnp.concatenate([c1 - c1_0, wrap_angle(hol - self.delta)[None]]), tr
+
+    def terms(self, theta):
+        """`(loss, penalty)`: the penalty is the squared constraint norm; the loss
+        adds the weighted squared length (1e3 for a failed lift)."""
+        r, tr = self.residual(theta)
+        penalty = jnp.sum(r**2)
+        ok = tr.result == RESULTS.successful
+        loss = penalty + self.length_weight * tr.rolled_length**2
+        return jnp.where(ok, loss, 1e3), penalty
+
+    def constraints(self, theta, args=None):
+        r, tr = self.residual(theta)
+        return jnp.where(tr.result == RESULTS.successful, r, 1e3)
+
+
+def _optimizer(learning_rate: float, steps: int):
+    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
+    return optax.adam(schedule)
+
+
+@eqx.filter_jit
+def _design_step(problem, thetas, states, learning_rate: float, steps: int):
+    """One Adam step of every restart (vmap); the schedule's scalars are static."""
+    opt = _optimizer(learning_rate, steps)
+    grad_fn = jax.value_and_grad(problem.terms, has_aux=True)
+    (losses, _), grads = jax.vmap(grad_fn)(thetas)
+    updates, states = jax.vmap(opt.update)(grads, states, thetas)
+    return optax.apply_updates(thetas, updates), states, losses
+
+
+@eqx.filter_jit
+def _penalties(problem, thetas):
+    return jax.vmap(lambda th: problem.terms(th)[1])(thetas)
+
+
+@eqx.filter_jit
+def _polish(problem, theta):
+    """Penalties leave a small constraint violation: project onto the constraints
+    with Levenberg-Marquardt (optimistix)."""
+    return optx.least_squares(
+        problem.constraints,
+        optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
+        theta,
+        options=dict(jac="bwd"),
+        max_steps=50,
+        throw=False,
+    ).value
+
+
+@eqx.filter_jit
+def _design_result(problem, theta, history, tol: float) -> "LoopDesign":
+    pair, p0 = problem.pair, problem.p0
+    tr = problem.run(theta, n_save=201)
+    end = tr.final
+    _, c1_0, _, _ = pair.contact_frames(p0)
+    _, c1, _, _ = pair.contact_frames(end)
+    closure = jnp.linalg.norm(c1 - c1_0)
+    hol = _holonomy_of(pair, p0, end)
+    if problem.pf is not None:
+        error = config_error(pair, end, problem.pf)
+    else:
+        error = jnp.maximum(closure, jnp.abs(wrap_angle(hol - problem.delta)))
+    result = RESULTS.where(error <= tol, RESULTS.successful, RESULTS.no_convergence)
+    return LoopDesign(
+        curve=problem.unpack(theta),
+        trajectory=tr,
+        holonomy=hol,
+        closure=closure,
+        error=error,
+        length=tr.rolled_length,
+        losses=history,
+        result=result,
+    )
 
 
 def design_loop(
@@ -93,8 +211,6 @@ def design_loop(
 
     **Returns:** a `LoopDesign`.
     """
-    from ..curves import FourierLoop
-
     if (holonomy is None) == (target is None):
         raise ValueError("design_loop: give exactly one of `holonomy=` or `target=`.")
     for name, value in (
@@ -124,7 +240,7 @@ def design_loop(
                 f"design_loop: `holonomy` must be finite, got {holonomy!r}."
             )
     dtype = p0.coords.dtype
-    _, c1_0, _, _ = pair.contact_frames(p0)
+    pf = delta = None
     if target is not None:
         pf = as_config(target, pair.dim)
         if not isinstance(pf.coords, jax.core.Tracer) and not bool(
@@ -139,127 +255,44 @@ def design_loop(
                 "design_loop: `target` must have the same contact point on obj2 as p0 "
                 "(u2 and its chart): a loop returns to where it started on obj2."
             )
-        _, c1_f, _, _ = pair.contact_frames(pf)
-        rot_f = pair.pose(pf, check=False)[:3, :3]
     else:
         delta = jnp.asarray(holonomy, dtype)
-
-    def unpack(theta):
-        a, b = theta[: 2 * harmonics], theta[2 * harmonics :]
-        return FourierLoop(p0.u2, a.reshape(harmonics, 2), b.reshape(harmonics, 2))
-
-    def run(theta, n_save=2):
-        return _lift(
-            pair,
-            p0,
-            unpack(theta),
-            on="obj2",
-            rtol=rtol,
-            atol=atol,
-            n_save=n_save,
-            throw=False,
-        )
-
-    def terms(theta):
-        tr = run(theta)
-        end = tr.final
-        _, c1, _, _ = pair.contact_frames(end)
-        if target is not None:
-            rot = rotation_residual(pair.pose(end, check=False)[:3, :3], rot_f)
-            penalty = jnp.sum((c1 - c1_f) ** 2) + jnp.sum(rot**2)
-        else:
-            hol = _holonomy_of(pair, p0, end)
-            penalty = jnp.sum((c1 - c1_0) ** 2) + wrap_angle(hol - delta) ** 2
-        ok = tr.result == RESULTS.successful
-        loss = penalty + length_weight * tr.rolled_length**2
-        return jnp.where(ok, loss, 1e3), penalty
-
-    def constraints(theta, args=None):
-        tr = run(theta)
-        end = tr.final
-        _, c1, _, _ = pair.contact_frames(end)
-        if target is not None:
-            rot = rotation_residual(pair.pose(end, check=False)[:3, :3], rot_f)
-            r = jnp.concatenate([c1 - c1_f, rot])
-        else:
-            hol = _holonomy_of(pair, p0, end)
-            r = jnp.concatenate([c1 - c1_0, wrap_angle(hol - delta)[None]])
-        return jnp.where(tr.result == RESULTS.successful, r, 1e3)
-
-    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
-    opt = optax.adam(schedule)
-
-    @eqx.filter_jit
-    def step(thetas, states):
-        (losses, _), grads = jax.vmap(jax.value_and_grad(terms, has_aux=True))(thetas)
-        updates, states = jax.vmap(opt.update)(grads, states, thetas)
-        return optax.apply_updates(thetas, updates), states, losses
+    problem = _DesignProblem(
+        pair,
+        p0,
+        pf,
+        delta,
+        int(harmonics),
+        None if rtol is None else float(rtol),
+        None if atol is None else float(atol),
+        float(length_weight),
+    )
 
     key = jax.random.PRNGKey(seed)
     thetas = scale * jax.random.normal(key, (restarts, 4 * harmonics), dtype)
-    states = jax.vmap(opt.init)(thetas)
+    states = jax.vmap(_optimizer(float(learning_rate), steps).init)(thetas)
     history = []
     t0 = time.perf_counter()
     for i in range(steps):
-        thetas, states, losses = step(thetas, states)
+        thetas, states, losses = _design_step(
+            problem, thetas, states, float(learning_rate), steps
+        )
         history.append(np.asarray(losses))
         if progress and ((i + 1) % max(1, steps // 50) == 0 or i + 1 == steps):
             _progress(i + 1, steps, float(np.min(history[-1])), t0)
     if progress:
         sys.stderr.write("\n")
     history = np.stack(history)
-    final_losses = jax.vmap(lambda th: terms(th)[1])(thetas)
+    final_losses = np.asarray(_penalties(problem, thetas))
     best = int(np.argmin(np.where(np.isfinite(final_losses), final_losses, np.inf)))
-    # Penalties leave a small constraint violation: project onto the constraints
-    # with Levenberg-Marquardt (optimistix) from the best restart.
-    theta = _polish(constraints, thetas[best])
-    curve = unpack(theta)
-    tr = run(theta, n_save=201)
-    end = tr.final
-    _, c1, _, _ = pair.contact_frames(end)
-    closure = jnp.linalg.norm(c1 - c1_0)
-    hol = _holonomy_of(pair, p0, end)
-    if target is not None:
-        error = config_error(pair, end, pf)
-    else:
-        error = jnp.maximum(closure, jnp.abs(wrap_angle(hol - delta)))
-    result = RESULTS.where(error <= tol, RESULTS.successful, RESULTS.no_convergence)
-    return LoopDesign(
-        curve=curve,
-        trajectory=tr,
-        holonomy=hol,
-        closure=closure,
-        error=error,
-        length=tr.rolled_length,
-        losses=jnp.asarray(history[:, best]),
-        result=result,
-    )
-
-
-def _polish(constraints, theta):
-    import optimistix as optx
-
-    fn = eqx.filter_jit(
-        lambda th: (
-            optx.least_squares(
-                constraints,
-                optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
-                th,
-                options=dict(jac="bwd"),
-                max_steps=50,
-                throw=False,
-            ).value
-        )
-    )
-    return fn(theta)
+    theta = _polish(problem, thetas[best])
+    return _design_result(problem, theta, jnp.asarray(history[:, best]), float(tol))
 
 
 def _holonomy_of(pair: ContactPair, p0: Config, end: Config) -> Array:
     """psi change between `p0` and `end` measured in p0's charts (the rotation of
     obj1's frame about the contact normal, so chart changes along the way do not
     count)."""
-    from .._lift import rechart
-
     e = rechart(pair, end, p0.charts)
     return wrap_angle(e.psi - p0.psi)
 
