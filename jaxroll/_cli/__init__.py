@@ -12,7 +12,12 @@ input files, 1: the computation failed, e.g. an unreachable target). Set
 
 JAX's persistent compilation cache is on (in `$JAXROLL_CACHE_DIR`, default
 `~/.cache/jaxroll/jax`; `--no-cache` or `JAXROLL_CACHE_DIR=off` turns it off), so only
-the first run of a command pays for compilation.
+the first run of a command pays for compilation. Programs with equinox's runtime
+checks (in every diffrax solve) are host callbacks, which that cache does not store;
+with `EQX_ON_ERROR=nan` in the environment (read when equinox is imported, so it
+cannot be set from here) they are stored too, and a warm `jaxroll demo` plans in
+about 24 s instead of about 40 s on a shared 2-core machine. The command does not
+rely on those checks raising: it validates its inputs and reads result codes.
 
 One module per command (`_demo`, `_plan`, `_rank`, `_holonomy`, `_bench`), each
 parsing its arguments, calling the library and printing; `_common` holds what they
