@@ -15,9 +15,9 @@ JAX's persistent compilation cache is on (in `$JAXROLL_CACHE_DIR`, default
 the first run of a command pays for compilation. Programs with equinox's runtime
 checks (in every diffrax solve) are host callbacks, which that cache does not store;
 with `EQX_ON_ERROR=nan` in the environment (read when equinox is imported, so it
-cannot be set from here) they are stored too, and a warm `jaxroll demo` plans in
-about 24 s instead of about 40 s on a shared 2-core machine. The command does not
-rely on those checks raising: it validates its inputs and reads result codes.
+cannot be set from here) they are stored too and warm runs start faster. The
+command does not rely on those checks raising: it validates its inputs and reads
+result codes.
 
 One module per command (`_demo`, `_plan`, `_rank`, `_holonomy`, `_bench`), each
 parsing its arguments, calling the library and printing; `_common` holds what they
