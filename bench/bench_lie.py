@@ -8,9 +8,10 @@ Routes, all measured in one run on the same configurations:
   (`eqx.error_if` inside the nested jvps); `--no-checked` skips it (slow compile).
 - `lie_frame`: `jr.lie_frame(pair.rolling_fields)` (one vmapped jvp per degree),
   then `jnp.linalg.svd`; jit + vmap.
-- `growth_vector`: `jr.growth_vector` (the frame of `jr.lie_frame` on the pair
-  restricted to the configuration's charts, so no chart switch inside the jvps, the
-  scaled singular values of all three spans, and the validity status).
+- `growth_vector`: `jr.growth_vector` (the frame of `jr.lie_frame` with the
+  configuration's charts passed as static arguments, so no chart switch inside the
+  jvps and the surfaces' own closed forms, the scaled singular values of all three
+  spans, and the validity status).
 - `sympy`: the same frame derived symbolically (chart 0 forms in closed form,
   brackets by symbolic Jacobians), common-subexpression elimination, lambdified to
   NumPy and evaluated on whole arrays, then `np.linalg.svd`. Its "compile" is the

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import sympy as sp
+from conftest import raises_structure
 
 import jaxroll as jr
 
@@ -347,11 +348,11 @@ def test_user_chart_singular_point():
 
 
 def test_structure_errors():
-    with pytest.raises(TypeError, match="expected a jaxroll surface"):
+    with raises_structure(TypeError, "expected a jaxroll surface"):
         jr.geometry(object(), jnp.zeros(2))
     with pytest.raises(ValueError, match=r"has charts 0\.\.0, got chart=1"):
         jr.geometry(jr.Plane(), jnp.zeros(2), 1)
-    with pytest.raises(ValueError, match=r"must have shape \(2,\)"):
+    with raises_structure(ValueError, r"must have shape \(2,\)"):
         jr.geometry(jr.Plane(), jnp.zeros((4, 2)))
 
 
@@ -452,7 +453,9 @@ def test_out_of_range_traced_chart_is_outside():
     """A traced chart index out of range reads as a point outside every chart."""
     sphere = jr.Sphere(RHO)
     q = jnp.array([0.2, 0.3])
-    dist = jax.jit(sphere.edge_distance)(q, jnp.asarray(5, jnp.int32))
+    dist = jax.jit(lambda q, c: sphere.edge_distance(q, c))(
+        q, jnp.asarray(5, jnp.int32)
+    )
     assert not np.isfinite(float(dist)) and float(dist) < 0
-    with pytest.raises(ERRORS, match="outside the domain"):
+    with pytest.raises(ERRORS, match="outside"):
         jax.jit(lambda q, c: jr.geometry(sphere, q, c))(q, jnp.asarray(5, jnp.int32))

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import raises_structure
 
 import jaxroll as jr
 from jaxroll._surface import AbstractSurface
@@ -285,7 +286,7 @@ def test_bad_parameters():
         jr.Sphere(float("nan"))
     with pytest.raises(ValueError, match="need R > r"):
         jr.Torus(1.0, 2.0)
-    with pytest.raises(TypeError, match="must be a number"):
+    with raises_structure(TypeError, "must be a number"):
         jr.Sphere("one")
 
 
@@ -300,7 +301,7 @@ def test_user_function_errors():
 
     with pytest.raises(TypeError, match="could not be traced by JAX"):
         jr.ParametricSurface(untraceable, (-1, -1), (1, 1))
-    with pytest.raises(TypeError, match="must be callable"):
+    with raises_structure(TypeError, "must be callable"):
         jr.ParametricSurface(3.0)
     with pytest.raises(ValueError, match="need lower < upper"):
         jr.ParametricSurface(lambda q: jnp.stack([q[0], q[1], q[0]]), (1, 0), (0, 1))
@@ -316,9 +317,9 @@ def test_chart_and_q_errors():
         s.embed(jnp.zeros(2), 2)
     with pytest.raises(ValueError, match=r"charts 0\.\.2, got chart=3"):
         jr.Torus().transition(jnp.zeros(2), 0, 3)
-    with pytest.raises(TypeError, match="scalar integer"):
+    with raises_structure(TypeError, "scalar integer"):
         s.edge_distance(jnp.zeros(2), jnp.float32(1.0))
-    with pytest.raises(ValueError, match=r"shape \(2,\), got shape \(3,\)"):
+    with raises_structure(ValueError, r"shape \(2,\), got shape \(3,\)"):
         jr.geometry(s, jnp.zeros(3))
 
 
@@ -329,3 +330,136 @@ def test_parametric_surface_params_differentiable():
     )
     grads = eqx.filter_grad(lambda s: s.embed(jnp.array([0.5, 0.1]))[2])(surf)
     assert float(grads.params) == pytest.approx(0.25)
+
+
+# ------------------------------------------------ geometry hooks of a user surface
+
+HOOK_CALLS: list[str] = []
+
+
+class _HookedBall(AbstractSurface):
+    """A user surface: the paper's two sphere charts with its own closed-form frame
+    and geometry hooks (MATH.md section 1, written out here), which record that the
+    library called them (at trace time)."""
+
+    r: jax.Array
+
+    @property
+    def num_charts(self):
+        return 2
+
+    @property
+    def sphere_radius(self):
+        return self.r
+
+    def domain(self, i):
+        return (-PI / 2, -PI), (PI / 2, PI)
+
+    def orientation(self, i):
+        return 1 if i == 0 else -1
+
+    def _embed(self, q, i):
+        return self.r * self._unit(q, i)[0]
+
+    def _unit(self, q, i):
+        cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
+        if i == 0:
+            return jnp.stack([cu * cv, -cu * sv, su]), jnp.stack(
+                [-su * cv, su * sv, cu]
+            )
+        return jnp.stack([-cu * cv, su, cu * sv]), jnp.stack([su * cv, cu, -su * sv])
+
+    def _frame(self, q, i):
+        HOOK_CALLS.append("frame")
+        n, x = self._unit(q, i)
+        F = jnp.stack([x, jnp.cross(n, x), n], axis=1)
+        return jr.PointFrame(self.r * n, F, jnp.abs(jnp.cos(q[0])))
+
+    def _geometry(self, q, i):
+        HOOK_CALLS.append("geometry")
+        first = self._frame(q, i)
+        cu, su = jnp.cos(q[0]), jnp.sin(q[0])
+        sign = 1.0 if i == 0 else -1.0
+        z = jnp.zeros_like(cu)
+        metric = jnp.stack(
+            [jnp.stack([self.r + z, z]), jnp.stack([z, sign * self.r * cu])]
+        )
+        return jr.Geometry(
+            point=first.point,
+            frame=first.frame,
+            metric=metric,
+            curvature=jnp.eye(2) / self.r,
+            torsion=jnp.stack([z, -su / (self.r * cu)]),
+            jacobian=jax.jacfwd(lambda q: self._embed(q, i))(q),
+            normal_scale=first.normal_scale,
+        )
+
+
+def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
+    """A user surface's hooks are what lifts and brackets read: the hooks run, and
+    the numbers equal those of `jr.Sphere` on the same pair (and the lift has no
+    slip, MATH.md section 2's pose check)."""
+    ball = _HookedBall(jnp.asarray(1.0))
+    mine = jr.ContactPair(ball, jr.Plane())
+    ref = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    p0 = jnp.array([0.2, 0.1, 0.0, 0.0, 0.3])
+    curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
+
+    HOOK_CALLS.clear()
+    traj = jr.lift(mine, p0, curve, n_save=201)
+    assert "geometry" in HOOK_CALLS and "frame" in HOOK_CALLS
+    traj_ref = jr.lift(ref, p0, curve, n_save=201)
+    np.testing.assert_allclose(traj.poses, traj_ref.poses, atol=1e-9)
+    check = jr.pose_check(mine, traj, curve.jump_ts)
+    assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
+
+    HOOK_CALLS.clear()
+    gv = jr.growth_vector(mine, p0)
+    assert "geometry" in HOOK_CALLS
+    gv_ref = jr.growth_vector(ref, p0)
+    assert gv.growth == gv_ref.growth == (2, 3, 5)
+    np.testing.assert_allclose(gv.frame, gv_ref.frame, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.slow
+def test_user_geometry_hooks_are_used_by_planning():
+    """Planning with the user ball (it declares `sphere_radius`, so the ball
+    planner applies) calls its hooks and reaches the target's pose."""
+    ball = _HookedBall(jnp.asarray(1.0))
+    pair = jr.ContactPair(ball, jr.Plane())
+    p0 = jnp.zeros(5)
+    pf = jnp.array([0.5, 1.0, 2.0, -1.0, 0.3])
+    HOOK_CALLS.clear()
+    plan = jr.plan(pair, p0, pf)
+    assert "frame" in HOOK_CALLS
+    assert plan.status == "converged"
+    end = jr.Config(plan.trajectory.final_state, plan.trajectory.final_charts)
+    np.testing.assert_allclose(pair.pose(end), pair.pose(pf), atol=1e-7)
+
+
+def test_declared_capabilities():
+    """`ParametricSurface(flat=True)` and `Atlas(sphere_radius=r)` declare the
+    capabilities; a geodesic on the declared sphere is then the closed-form great
+    circle, equal to the one on `jr.Sphere`."""
+    plane = jr.ParametricSurface(
+        lambda q: jnp.stack([q[0], q[1], jnp.zeros_like(q[0])]), flat=True
+    )
+    assert plane.flat and not jr.ParametricSurface(lambda q: plane._embed(q, 0)).flat
+    r = 1.3
+    atlas = jr.Atlas(
+        [
+            jr.ParametricSurface(sphere_fn(0, r), (-PI / 2, -PI), (PI / 2, PI)),
+            jr.ParametricSurface(
+                sphere_fn(1, r), (-PI / 2, -PI), (PI / 2, PI), flip_normal=True
+            ),
+        ],
+        sphere_radius=r,
+    )
+    assert atlas.strictly_convex and float(atlas.sphere_radius) == r
+    assert jr.Atlas(atlas.charts).sphere_radius is None
+    start = jnp.array([0.2, 0.4])
+    g = jr.curves.Geodesic(atlas, start, 0.7, 1.5)
+    g_ref = jr.curves.Geodesic(jr.Sphere(r), start, 0.7, 1.5)
+    assert g.solution is None
+    for t in (0.0, 0.5, 1.0):
+        np.testing.assert_allclose(g(t), g_ref(t), atol=1e-8)

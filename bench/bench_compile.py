@@ -1,0 +1,141 @@
+"""Benchmark: compile time (first call) of the lift, Lie-frame and plan programs, each
+case in a fresh process, float64, CPU.
+
+Cases:
+- `lift`: `jr.lift` of a unit ball on the plane along a 3-segment polyline (first
+  call: trace + compile + run; then the median of 5 warm calls).
+- `compose`: the public-API Lie frame of `bench/bench_lie.py` (`rolling_fields`
+  columns composed with `jr.lie_bracket`, then the SVD; jit + vmap), unit ball on a
+  ball of radius 2: lower + compile.
+- `lie_frame`, `growth_vector`: the same pair through `jr.lie_frame` and
+  `jr.growth_vector` (jit + vmap): lower + compile.
+- `plan`: the first `jr.plan` of an ellipsoid (1, 0.8, 1.3) on the plane (compile of
+  every program it builds, plus the planning itself).
+
+To compare two checkouts, run the same script with `PYTHONPATH` set to each,
+alternating, e.g. `PYTHONPATH=/tmp/base python bench/bench_compile.py --rounds 3`.
+`--rounds` repeats every case (fresh processes) and reports medians; the JSON goes to
+`--out` (default `bench/results/compile.json`).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CASES = ("lift", "compose", "lie_frame", "growth_vector", "plan")
+
+
+def _case(name: str) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxroll as jr
+
+    if name == "lift":
+        pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+        curve = jr.curves.Polyline(
+            jnp.array([[0.0, 0.0], [0.8, 0.1], [0.7, 0.9], [-0.2, 0.6]])
+        )
+        p0 = jnp.array([0.0, 0.0, 0.0, 0.0, 0.3])
+        t = time.perf_counter()
+        jax.block_until_ready(jr.lift(pair, p0, curve).final_state)
+        first = time.perf_counter() - t
+        warm = []
+        for _ in range(5):
+            t = time.perf_counter()
+            jax.block_until_ready(jr.lift(pair, p0, curve).final_state)
+            warm.append(time.perf_counter() - t)
+        return {"first_s": first, "warm_s": float(np.median(warm))}
+    if name == "plan":
+        pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+        rng = np.random.default_rng(5)
+        p0 = jnp.asarray(
+            np.concatenate(
+                [rng.uniform(-1, 1, 2) * [1.3, 3.0], rng.normal(0, 0.5, 2), [0.4]]
+            )
+        )
+        pf = jnp.asarray([0.3, -1.0, 1.0, -0.5, -1.2])
+        t = time.perf_counter()
+        res = jr.plan(pair, p0, pf)
+        first = time.perf_counter() - t
+        return {"first_s": first, "status": res.status, "error": float(res.error)}
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    P = jnp.asarray(
+        np.random.default_rng(0).uniform(
+            [-1.4, -3, -1.4, -3, -3], [1.4, 3, 1.4, 3, 3], (4096, 5)
+        )
+    )
+    if name == "compose":
+        X1 = lambda p: pair.rolling_fields(p, check=False)[:, 0]
+        X2 = lambda p: pair.rolling_fields(p, check=False)[:, 1]
+        X3 = jr.lie_bracket(X1, X2)
+        X4, X5 = jr.lie_bracket(X1, X3), jr.lie_bracket(X2, X3)
+
+        def frame(p):
+            F = jnp.stack([X(p) for X in (X1, X2, X3, X4, X5)], axis=1)
+            return F, jnp.linalg.svd(F, compute_uv=False)
+    elif name == "lie_frame":
+
+        def frame(p):
+            F, _ = jr.lie_frame(lambda q: pair.rolling_fields(q, check=False), p, 3)
+            return F, jnp.linalg.svd(F, compute_uv=False)
+    else:
+
+        def frame(p):
+            gv = jr.growth_vector(pair, p, 3, throw=False)
+            return gv.frame, gv.singular_values[-1]
+
+    t = time.perf_counter()
+    jax.jit(jax.vmap(frame)).lower(P).compile()
+    return {"first_s": time.perf_counter() - t}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", choices=CASES)
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument(
+        "--out", default=str(Path(__file__).parent / "results/compile.json")
+    )
+    args = ap.parse_args()
+    if args.case:
+        print(json.dumps(_case(args.case)))
+        return
+    import numpy as np
+
+    rows = {}
+    for r in range(args.rounds):
+        for name in args.cases.split(","):
+            out = subprocess.run(
+                [sys.executable, __file__, "--case", name],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            row["load"] = os.getloadavg()[0]
+            rows.setdefault(name, []).append(row)
+            print(f"round {r} {name:14s} {row}", flush=True)
+    summary = {
+        name: {
+            "first_s_median": float(np.median([x["first_s"] for x in runs])),
+            "runs": runs,
+        }
+        for name, runs in rows.items()
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(summary, indent=2))
+    for name, s in summary.items():
+        print(f"{name:14s} first call median {s['first_s_median']:7.2f} s")
+
+
+if __name__ == "__main__":
+    main()
