@@ -14,7 +14,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Int
 
-from ._custom_types import Pose, State
+from ._custom_types import ArrayLikeOrSequence, Pose, State
 from ._forms import Geometry
 from ._geometry import geometry_status, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
@@ -32,7 +32,7 @@ class Config(eqx.Module):
     coords: State
     charts: Int[Array, "2"]
 
-    def __init__(self, coords: ArrayLike, charts: ArrayLike = (0, 0)):
+    def __init__(self, coords: ArrayLike, charts: ArrayLikeOrSequence = (0, 0)):
         self.coords = as_float(coords)
         # Charts known at trace time stay NumPy arrays, so that `chart1`/`chart2` are
         # Python ints and the geometry dispatches statically (no `lax.switch` over
@@ -80,12 +80,12 @@ class Config(eqx.Module):
         return self.coords[..., -1]
 
     @property
-    def chart1(self) -> Array:
+    def chart1(self) -> int | Int[ArrayLike, "*batch"]:
         """obj1's chart index: a Python int when known at trace time."""
         return _static_index(self.charts[..., 0])
 
     @property
-    def chart2(self) -> Array:
+    def chart2(self) -> int | Int[ArrayLike, "*batch"]:
         """obj2's chart index: a Python int when known at trace time."""
         return _static_index(self.charts[..., 1])
 

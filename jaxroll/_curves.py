@@ -22,9 +22,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, Float
 
-from ._custom_types import Coords, Point, Scalar
+from ._custom_types import ArrayLikeOrSequence, Coords, Point, Scalar
 from ._geometry import geometry, parameters_finite
 from ._misc import as_float, inv2, safe_norm
 from ._surface import AbstractSurface
@@ -134,7 +134,9 @@ class Polyline(AbstractCurve):
     vertices: Array
     knots: tuple[float, ...] = eqx.field(static=True)
 
-    def __init__(self, vertices: ArrayLike, knots: ArrayLike | None = None):
+    def __init__(
+        self, vertices: ArrayLikeOrSequence, knots: ArrayLikeOrSequence | None = None
+    ):
         self.vertices = _check_points("vertices", vertices, "Polyline", 2)
         n = self.vertices.shape[0]
         if knots is None:
@@ -178,7 +180,7 @@ class Arc(AbstractCurve):
     start: Array
     stop: Array
 
-    def __init__(self, center: ArrayLike, radius, start, stop):
+    def __init__(self, center: ArrayLikeOrSequence, radius, start, stop):
         self.center = _check_vec2("center", center, "Arc")
         self.radius = _check_scalar("radius", radius, "Arc")
         self.start = _check_scalar("start", start, "Arc")
@@ -199,7 +201,9 @@ class Circle(AbstractCurve):
     phase: Array
     clockwise: bool = eqx.field(static=True)
 
-    def __init__(self, center: ArrayLike, radius, phase=0.0, clockwise: bool = False):
+    def __init__(
+        self, center: ArrayLikeOrSequence, radius, phase=0.0, clockwise: bool = False
+    ):
         self.center = _check_vec2("center", center, "Circle")
         self.radius = _check_scalar("radius", radius, "Circle")
         self.phase = _check_scalar("phase", phase, "Circle")
@@ -225,7 +229,9 @@ class FourierLoop(AbstractCurve):
     a: Array
     b: Array
 
-    def __init__(self, start: ArrayLike, a: ArrayLike, b: ArrayLike):
+    def __init__(
+        self, start: ArrayLikeOrSequence, a: ArrayLikeOrSequence, b: ArrayLikeOrSequence
+    ):
         self.start = _check_vec2("start", start, "FourierLoop")
         self.a = _check_points("a", a, "FourierLoop", 1)
         self.b = _check_points("b", b, "FourierLoop", 1)
@@ -300,7 +306,7 @@ class Spline(AbstractCurve):
     points: Array
     closed: bool = eqx.field(static=True)
 
-    def __init__(self, points: ArrayLike, closed: bool = False):
+    def __init__(self, points: ArrayLikeOrSequence, closed: bool = False):
         self.points = _check_points("points", points, "Spline", 2)
         self.closed = bool(closed)
         if self.closed and self.points.shape[0] < 4:
@@ -440,7 +446,7 @@ class Geodesic(AbstractCurve):
     def __init__(
         self,
         surface: AbstractSurface,
-        start: ArrayLike,
+        start: ArrayLikeOrSequence,
         heading,
         length,
         chart: int = 0,
@@ -572,7 +578,7 @@ class GeodesicCircle(AbstractCurve):
     def __init__(
         self,
         surface: AbstractSurface,
-        center: ArrayLike,
+        center: ArrayLikeOrSequence,
         radius,
         chart: int = 0,
         clockwise: bool = False,

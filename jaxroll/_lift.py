@@ -31,6 +31,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
+from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
@@ -105,7 +106,7 @@ class _Problem(eqx.Module):
 
     pair: ContactPair
     curve: AbstractCurve
-    c0: Array  # the chart the curve is given in
+    c0: ChartIndex  # the chart the curve is given in
     cb: int = eqx.field(static=True)  # body the curve lies on (0: obj1, 1: obj2)
     margin: float = eqx.field(static=True)
 

@@ -9,7 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array
+from jaxtyping import Array, ArrayLike, Int
 
 from ._brackets import _frame_function, _hall_indices, hall_basis, singular_values
 from ._contact import Config, ContactPair
@@ -37,7 +37,7 @@ def static_charts(charts) -> tuple[int, int] | None:
     return c1, c2
 
 
-def as_charts(charts) -> Array:
+def as_charts(charts) -> Int[ArrayLike, "2"]:
     """Inverse of `static_charts` inside the program: a tuple stays a NumPy array
     (`Config` then dispatches statically), a traced array stays traced."""
     if isinstance(charts, tuple):
@@ -45,7 +45,7 @@ def as_charts(charts) -> Array:
     return charts
 
 
-def _pair_fields(pair: ContactPair, charts: Array) -> Callable:
+def _pair_fields(pair: ContactPair, charts: Int[ArrayLike, "2"]) -> Callable:
     # check=False: `eqx.error_if` inside nested jvps roughly doubles compile time;
     # the configuration is checked once with `pair.status` instead.
     return lambda c: pair.rolling_fields(Config(c, charts), check=False)

@@ -20,11 +20,14 @@ if TYPECHECK:
 
     install_import_hook(
         "jaxroll",
+        # is_pep484_tower: an int is a float, as for static type checkers
         "beartype.beartype(conf=beartype.BeartypeConf("
-        "strategy=beartype.BeartypeStrategy.On))",
+        "strategy=beartype.BeartypeStrategy.On, is_pep484_tower=True))",
     )
 
+
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 FLOAT64 = os.environ.get("JAXROLL_TEST_FLOAT32", "0") != "1"
 jax.config.update("jax_enable_x64", FLOAT64)
@@ -35,3 +38,17 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=30)
 settings.register_profile("dev", deadline=None, max_examples=15)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def raises_structure(exception, match: str):
+    """`pytest.raises(exception, match=match)` for one of jaxroll's own structure
+    errors. Under the hook, jaxtyping checks each argument against its annotation
+    first and raises its own `TypeCheckError` (a `TypeError` naming the parameter, its
+    value and the expected type), which is then accepted instead."""
+    if not TYPECHECK:
+        return pytest.raises(exception, match=match)
+    from jaxtyping import TypeCheckError
+
+    return pytest.raises(
+        (exception, TypeCheckError), match=f"(?:{match})|Type-check error"
+    )
