@@ -1,9 +1,12 @@
 """Smoke runs of `examples/*.py` at their `--small` size, checking the numbers they
 compare with the paper. Run in-process (each example's `main` returns its results),
-so JAX is imported once; the heavy ones are marked slow."""
+so JAX is imported once; the heavy ones are marked slow. `examples/tour.py` is the
+README's tour, verbatim: checked against the README here and run as it stands."""
 
+import ast
 import importlib.util
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +16,7 @@ import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+README = EXAMPLES.parent / "README.md"
 FLOAT64 = jax.config.jax_enable_x64
 pytestmark = pytest.mark.skipif(not FLOAT64, reason="the examples run in float64")
 
@@ -35,6 +39,7 @@ def test_every_example_is_tested():
         "algorithm41",
         "holonomy_search",
         "design_loop",
+        "tour",
     }
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
@@ -106,3 +111,59 @@ def test_design_loop():
     assert out["converged"]
     assert out["holonomy"] == pytest.approx(0.3, abs=1e-6)
     assert out["check"] == pytest.approx(0.3, abs=1e-6) and out["closure"] < 1e-6
+
+
+# ------------------------------------------------------------------ the tour
+
+
+def readme_tour() -> str:
+    """The code blocks of the README's "A tour of the API", in order."""
+    text = README.read_text()
+    start = text.index("## A tour of the API")
+    end = text.index("\n## ", start)
+    blocks = re.findall(r"```python\n(.*?)```", text[start:end], re.S)
+    return "\n\n".join(block.strip() + "\n" for block in blocks)
+
+
+def tour_statements():
+    """`examples/tour.py` after its docstring: (statement, its source) in order."""
+    src = (EXAMPLES / "tour.py").read_text()
+    return [
+        (node, ast.get_source_segment(src, node)) for node in ast.parse(src).body[1:]
+    ]
+
+
+def test_tour_is_the_readme_tour():
+    src = (EXAMPLES / "tour.py").read_text()
+    first = ast.parse(src).body[1].lineno
+    assert "\n".join(src.splitlines()[first - 1 :]) + "\n" == readme_tour()
+
+
+@pytest.mark.slow
+def test_tour(tmp_path, monkeypatch, capsys):
+    """The tour as it stands, one statement at a time in one namespace (as `python
+    examples/tour.py` runs it), keeping the value of each bare expression to check."""
+    monkeypatch.chdir(tmp_path)
+    ns, shown = {"__name__": "__main__"}, {}
+    for node, source in tour_statements():
+        if isinstance(node, ast.Expr):
+            code = compile(ast.Expression(node.value), "tour", "eval")
+            shown[source] = eval(code, ns)
+        else:
+            exec(compile(ast.Module([node], []), "tour", "exec"), ns)
+    value = lambda key: next(v for s, v in shown.items() if key in s)
+    out = capsys.readouterr().out
+    assert "growth vector (2, 3, 5)" in out and "Constant rank 2" in out
+    assert float(value(".max_slip")) < 1e-6
+    sweep = value("jr.rank_sweep(")
+    assert sweep.rank == 5
+    assert np.any(np.abs(np.asarray(sweep.drop_params) - 1.0) < 1e-6)
+    holonomy, minus_curvature = value("jr.holonomy(")
+    dpsi = -2 * math.pi * (1 - math.cos(0.3))
+    assert float(holonomy) == pytest.approx(dpsi, abs=1e-8)
+    assert float(minus_curvature) == pytest.approx(dpsi, abs=1e-8)
+    assert ns["plan"].status == "converged" and float(ns["plan"].error) < 1e-9
+    assert np.all(np.asarray(ns["plans"].error) < 1e-9)
+    assert float(ns["design"].holonomy) == pytest.approx(0.3, abs=1e-6)
+    for name in ("plan.json", "plan.png", "roll.gif"):
+        assert (tmp_path / name).stat().st_size > 0
