@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Int
+from jaxtyping import Array, ArrayLike, Float, Int
 
-from ._custom_types import ArrayLikeOrSequence, Pose, State
+from ._custom_types import ArrayLikeOrSequence, ConfigCoords, Pose, State
 from ._forms import Geometry
 from ._geometry import geometry_status, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
@@ -235,7 +235,9 @@ class ContactPair(eqx.Module):
 
     # ------------------------------------------------------------ rolling fields
 
-    def rolling_fields(self, p, *, check: bool = True) -> Array:
+    def rolling_fields(
+        self, p: Config | ConfigCoords, *, check: bool = True
+    ) -> Float[Array, "dim 2"]:
         """The rolling vector fields `[X1 X2]` (the paper's eq. (10)-(11); MATH.md
         section 3): `p' = X1(p) w_x + X2(p) w_y` for rolling with angular velocity
         `(w_x, w_y, 0)` in obj1's contact frame and no slip.
@@ -261,7 +263,14 @@ class ContactPair(eqx.Module):
         out = jnp.concatenate([top, mid, last[None]], axis=0)
         return self._checked(p, out) if check else out
 
-    def velocity(self, p, omega: ArrayLike, v: ArrayLike | None = None, *, check=True):
+    def velocity(
+        self,
+        p: Config | ConfigCoords,
+        omega: Float[ArrayLike, "3"],
+        v: Float[ArrayLike, "3"] | None = None,
+        *,
+        check: bool = True,
+    ) -> Float[Array, " dim"]:
         """`p'` from Montana's kinematic equations of contact (the paper's Theorem 2.1;
         MATH.md section 3), sliding and spinning included.
 
@@ -334,7 +343,7 @@ class ContactPair(eqx.Module):
         f1 = self.obj1.frame(p.u1, p.chart1)
         return f1.frame, f1.point, f2.frame, f2.point
 
-    def pose(self, p, *, check: bool = True) -> Pose:
+    def pose(self, p: Config | ConfigCoords, *, check: bool = True) -> Pose:
         """Relative pose of obj1 in obj2's frame (MATH.md section 2), a (4, 4)
         homogeneous matrix mapping obj1 body coordinates to obj2 coordinates:
         `R12 = F2 Q(psi)^T F1^T`, `o12 = c2 - R12 c1`."""

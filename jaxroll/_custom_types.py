@@ -17,3 +17,7 @@ Mat2: TypeAlias = Float[Array, "2 2"]
 Pose: TypeAlias = Float[Array, "4 4"]
 State: TypeAlias = Float[Array, " n"]
 ChartIndex: TypeAlias = int | Int[ArrayLike, ""]
+# A configuration as its coordinates (u1, v1, u2, v2, psi), meaning charts (0, 0); the
+# disk's has 4. Public functions take `Config | ConfigCoords` (see `jr.Config`).
+ConfigCoords: TypeAlias = Float[ArrayLike, " dim"]
+BatchConfigCoords: TypeAlias = Float[ArrayLike, "*batch dim"]

@@ -8,8 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._contact import ContactPair, as_config
+from ._contact import Config, ContactPair, as_config
 from ._curves import as_curve
+from ._custom_types import ConfigCoords, Scalar
 from ._geometry import geometry_status
 from ._lift import lift, rechart
 from ._misc import as_float, det2, safe_norm
@@ -21,11 +22,11 @@ __all__ = ["HolonomyReport", "curvature_integral", "holonomy", "holonomy_report"
 
 def holonomy(
     pair: ContactPair,
-    p0: Any,
+    p0: Config | ConfigCoords,
     loop: Any,
     on: Literal["obj1", "obj2"] = "obj1",
     **lift_options,
-) -> jax.Array:
+) -> Scalar:
     """The change of contact angle `delta psi = psi(1) - psi(0)` when obj1 rolls along
     the closed loop `loop` (given on `on`, default obj1, in p0's chart for that body;
     see `jr.lift`). The final configuration is re-expressed in p0's charts first, so

@@ -31,7 +31,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
-from ._custom_types import ChartIndex
+from ._custom_types import BatchConfigCoords, ChartIndex, ConfigCoords
 from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
@@ -404,7 +404,7 @@ def _all_finite(tree) -> Array:
 
 def lift(
     pair: ContactPair,
-    p0: Any,
+    p0: Config | ConfigCoords,
     curve: Any,
     on: Literal["obj1", "obj2"] = "obj2",
     *,
@@ -811,7 +811,7 @@ def _lift_many_jit(
 
 def lift_many(
     pair: ContactPair,
-    p0: Any,
+    p0: Config | BatchConfigCoords,
     curves: Any,
     on: Literal["obj1", "obj2"] = "obj2",
     *,

@@ -13,8 +13,9 @@ from jaxtyping import Array, ArrayLike, Int
 
 from ._brackets import _frame_function, _hall_indices, hall_basis, singular_values
 from ._contact import Config, ContactPair
+from ._custom_types import ConfigCoords
 from ._misc import eps
-from ._progress import MeterLoop, as_meter
+from ._progress import Progress, as_meter
 from ._results import RESULTS, status_result
 
 # --------------------------------------------------------------- growth vector
@@ -129,7 +130,7 @@ _growth_jit = eqx.filter_jit(_growth)
 
 def growth_vector(
     pair: ContactPair,
-    p,
+    p: Config | ConfigCoords,
     depth: int = 3,
     *,
     rtol: float | None = None,
@@ -291,7 +292,7 @@ def _evaluate(
     """Growth data at `coords[i], charts[i]` for the pair `pairs[i]` (a pair whose
     array leaves carry a leading batch axis). Runs in fixed-size chunks so that
     every call with the same kind of pair reuses one compiled program; `bar` (a
-    `MeterLoop`) counts the configurations done."""
+    `Progress`) counts the configurations done."""
     n = coords.shape[0]
     pad = (-n) % chunk
 
@@ -436,7 +437,7 @@ def controllability(
     cfg = sample_configs(pair, num_samples, seed, margin=margin, extent=extent)
     rtol_ = default_rtol(cfg.coords.dtype) if rtol is None else float(rtol)
     n = cfg.coords.shape[0]
-    with MeterLoop(as_meter(progress_meter, "controllability"), n) as bar:
+    with Progress(as_meter(progress_meter, "controllability"), n) as bar:
         _, _, smallest_sv, ranks, status, reg = _evaluate(
             _broadcast_pair(pair, n), cfg.coords, cfg.charts, int(depth), rtol_, bar=bar
         )

@@ -32,6 +32,7 @@ from jaxtyping import Array
 from .._checks import config_error
 from .._contact import Config, ContactPair, as_config
 from .._curves import Polyline
+from .._custom_types import ConfigCoords
 from .._lift import lift
 from .._misc import safe_norm
 from .._reach import reachability
@@ -537,8 +538,8 @@ def _planner_for(pair, planner, options, who: str) -> AbstractPlanner:
 
 def plan(
     pair: ContactPair,
-    p0: Any,
-    pf: Any,
+    p0: Config | ConfigCoords,
+    pf: Config | ConfigCoords,
     planner: AbstractPlanner | None = None,
     **options,
 ) -> Plan:
