@@ -209,8 +209,8 @@ def lie_frame(
     its scale, which is what `growth_vector`'s tolerance is measured against.
 
     Each degree is one `jax.vmap` of jvps of the previous degree's frame function
-    (only along the columns each new bracket needs), so the frame compiles in about
-    half the time of the same brackets composed with `jr.lie_bracket` (see
+    (only along the columns each new bracket needs), so the frame compiles faster
+    than the same brackets composed with `jr.lie_bracket` (see
     `bench/bench_lie.py`); the values agree to round-off.
     """
     p = as_float(p)

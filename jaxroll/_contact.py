@@ -253,7 +253,7 @@ class ContactPair(eqx.Module):
         g1, g2 = self.geometries(p)
         R = rot_psi(p.psi)
         # 2x2 products unrolled (`mm`): under vmap they fuse with their neighbours
-        # instead of becoming batched `dot`s (a third faster Lie-bracket frames).
+        # instead of becoming batched `dot`s (faster Lie-bracket frames; bench_lie.py).
         A = inv2(g1.curvature + mm(mm(R, g2.curvature), R))
         AJ = jnp.stack([A[:, 1], -A[:, 0]], axis=1)  # A @ J, J = [[0, -1], [1, 0]]
         RAJ = mm(R, AJ)

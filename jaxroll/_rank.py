@@ -47,7 +47,7 @@ def as_charts(charts) -> Int[ArrayLike, "2"]:
 
 
 def _pair_fields(pair: ContactPair, charts: Int[ArrayLike, "2"]) -> Callable:
-    # check=False: `eqx.error_if` inside nested jvps roughly doubles compile time;
+    # check=False: `eqx.error_if` inside nested jvps slows compilation markedly;
     # the configuration is checked once with `pair.status` instead.
     return lambda c: pair.rolling_fields(Config(c, charts), check=False)
 

@@ -362,7 +362,7 @@ class ConvexPlanePlanner(AbstractPlanner):
 
         def make(k):
             # Round 0 refines the middle radius alone: it usually converges, and a
-            # lone candidate is ~4x cheaper than a vmapped batch (whose
+            # lone candidate is much cheaper than a vmapped batch (whose
             # Levenberg-Marquardt loop runs until its slowest member stops).
             if k == 0:
                 scales = np.ones(1)
