@@ -14,6 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from scipy.integrate import quad
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 README = EXAMPLES.parent / "README.md"
@@ -159,9 +160,11 @@ def test_tour(tmp_path, monkeypatch, capsys):
     assert sweep.rank == 5
     assert np.any(np.abs(np.asarray(sweep.drop_params) - 1.0) < 1e-6)
     holonomy, minus_curvature = value("jr.holonomy(")
-    dpsi = -2 * math.pi * (1 - math.cos(0.3))
-    assert float(holonomy) == pytest.approx(dpsi, abs=1e-8)
-    assert float(minus_curvature) == pytest.approx(dpsi, abs=1e-8)
+    assert float(holonomy) == pytest.approx(float(minus_curvature), abs=1e-9)
+    # the unit ball's area inside the chart circle u^2 + v^2 < 0.3^2 (dA = cos u du dv)
+    band = lambda u: 2 * math.cos(u) * math.sqrt(0.09 - u * u)
+    area = quad(band, -0.3, 0.3, epsabs=1e-13)[0]
+    assert float(holonomy) == pytest.approx(-area, abs=1e-9)
     assert ns["plan"].status == "converged" and float(ns["plan"].error) < 1e-9
     assert np.all(np.asarray(ns["plans"].error) < 1e-9)
     assert float(ns["design"].holonomy) == pytest.approx(0.3, abs=1e-6)

@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import TYPECHECK
+from jaxtyping import TypeCheckError
 
 import jaxroll as jr
 from jaxroll import curves
@@ -79,6 +81,8 @@ def run_case(tally, group, fn, *, messages=(), expect=STRUCTURE):
     except expect as e:
         text = str(e)
         missing = [m for m in messages if m not in text]
+        if TYPECHECK and isinstance(e, TypeCheckError):
+            missing = []  # the hook's check of the annotations came first
         if missing or not text.strip():
             tally.add(group, "unclear", detail=f"{type(e).__name__}: {text[:200]}")
         else:
