@@ -482,8 +482,10 @@ def _still(pair, p0, pf):
 
 # ----------------------------------------------------------------- public API
 
-_OPTIONS = ("seed", "restarts", "n_vertices", "rtol", "atol", "tol", "n_save")
-_OPTIONS += ("max_steps",)
+# jr.plan's keyword options, each a field of at least one built-in planner.
+_OPTIONS = frozenset(
+    ("seed", "restarts", "n_vertices", "rtol", "atol", "tol", "n_save", "max_steps")
+)
 
 
 def default_planner(pair: ContactPair, **options) -> AbstractPlanner:
@@ -506,7 +508,7 @@ def default_planner(pair: ContactPair, **options) -> AbstractPlanner:
         # ConvexPlanePlanner(rtol=None, ..., seed=0, restarts=4)
     """
     _check_pair(pair, "default_planner")
-    unknown = sorted(set(options) - set(_OPTIONS))
+    unknown = sorted(set(options) - _OPTIONS)
     if unknown:
         raise TypeError(f"plan: unknown keyword arguments {unknown}.")
     if _is_ball_on_plane(pair):
