@@ -19,6 +19,7 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
+import diffrax  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -66,7 +67,7 @@ def main(argv=None) -> dict:
 
     closure, dpsi, miss, ok = [], [], [], []
     t0 = time.perf_counter()
-    with jr.Progress(n, "lifting loops", "loops", enabled=True) as bar:
+    with jr.Progress(diffrax.TqdmProgressMeter(refresh_steps=1), total=n) as bar:
         for i in range(0, n, chunk):
             loops = eqx.filter_vmap(lambda a, b: jr.curves.FourierLoop(p0.u2, a, b))(
                 a[i : i + chunk], b[i : i + chunk]

@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from ._contact import ContactPair
+from ._progress import Progress, as_meter
 from ._rank import _CHUNK, _evaluate, _strong, default_rtol, sample_configs
 
 # ------------------------------------------------------------- parameter sweeps
@@ -103,6 +104,7 @@ def rank_sweep(
     margin: float = 0.02,
     singular_margin: float = 1e-2,
     extent: float = 1.0,
+    progress_meter: Any = None,
 ) -> SweepReport:
     """Where does the rank of a family of pairs drop? (Algorithm 3.1 over a
     parameter; e.g. the paper's Example 3.2, a unit ball on balls of radius rho.)
@@ -126,6 +128,9 @@ def rank_sweep(
       different rates (at |rho - 1| = 1e-10 the rank reads 3, not 2). A drop is reported at the smallest
       measure found when the generic rank there is below the family's generic rank;
       it replaces the grid point it was zoomed from.
+
+    - `progress_meter`: a diffrax progress meter (default none), stepped after the
+      grid and after each zoom.
 
     **Returns:** a `jr.SweepReport`. For Example 3.2 it reports one drop, at rho = 1
     (rank 2), located to `xtol` from a grid as coarse as `jnp.linspace(0.2, 3, 5)`.
@@ -156,6 +161,7 @@ def rank_sweep(
         final = np.where(valid, ranks[:, -1].reshape(k, n), -1)
         return final.max(axis=1), sv.reshape(k, n, -1), valid
 
+    bar = Progress(as_meter(progress_meter, "rank_sweep"))
     generic, sv, valid = evaluate(params)
     top = int(generic.max())
 
@@ -179,11 +185,17 @@ def rank_sweep(
         # New points per zoom round: as many parameters as fill one chunk of
         # `_evaluate` (each round costs one compiled call), at least 3.
         per_round = max(3, _CHUNK // n)
-        for i in range(1, k - 1):
-            if not (meas[i] <= meas[i - 1] and meas[i] <= meas[i + 1]):
-                continue
-            if generic[i - 1] < top or generic[i + 1] < top:
-                continue  # inside a run of lower rank: nothing to narrow
+        minima = [
+            i
+            for i in range(1, k - 1)
+            if meas[i] <= meas[i - 1]
+            and meas[i] <= meas[i + 1]
+            # inside a run of lower rank there is nothing to narrow
+            and not (generic[i - 1] < top or generic[i + 1] < top)
+        ]
+        bar.total = 1.0 + len(minima)
+        bar.update(1)
+        for i in minima:
             best = _zoom(
                 evaluate,
                 measure,
@@ -199,6 +211,8 @@ def rank_sweep(
                     for d in refined
                 ):
                     refined.append(best)
+            bar.update(1)
+    bar.close()
     drops = list(at_grid.values()) + refined
     drops.sort(key=lambda d: d[0])
     return SweepReport(

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -409,7 +410,7 @@ def test_rank_sweep_finds_rho_one(capsys, tmp_path):
     assert rec["rank"] == 5
     assert any(abs(d["value"] - 1.0) < 1e-6 and d["rank"] == 2 for d in rec["drops"])
     assert (tmp_path / "rank-map.png").stat().st_size > 0
-    assert "sweep obj2.radius" in err  # the progress bar, on stderr
+    assert "sweep obj2.radius" in err  # human-readable notes go to stderr
 
 
 @pytest.mark.slow
@@ -503,38 +504,35 @@ def test_demo_writes_png_and_plan(tmp_path):
 
 
 def test_progress_silent_by_default(capsys):
-    from jaxroll._progress import Progress, progress, progress_enabled
-
-    assert not progress_enabled()
-    with Progress(10, "work") as bar:
+    # No meter (or diffrax's NoProgressMeter) prints nothing and adds nothing.
+    with jr.Progress(None, total=10) as bar:
         bar.update(10)
-    assert list(progress(range(3))) == [0, 1, 2]
-    assert capsys.readouterr() == ("", "")
-
-
-def test_progress_counts_and_rate():
-    import io
-
-    from jaxroll._progress import Progress, progress, set_progress
-
-    buf = io.StringIO()
-    with Progress(
-        200, "lifting loops", "loops", enabled=True, file=buf, min_interval=0
-    ) as bar:
-        for _ in range(4):
-            bar.update(50)
-    lines = buf.getvalue().splitlines()
-    assert lines[0].startswith("lifting loops: [") and "0/200 loops" in lines[0]
-    assert "100/200 loops  50%" in lines[2]
-    assert "200/200 loops 100%" in lines[-1] and "loops/s" in lines[-1]
-    assert len(lines) == 5  # one per update (not a tty), no duplicate final line
-    old = set_progress(True)
-    try:
-        buf = io.StringIO()
-        bar = Progress(None, "sweep", "pairs", file=buf, min_interval=0)
+    with jr.Progress(diffrax.NoProgressMeter(), total=3) as bar:
         bar.update(3)
-        bar.close()
-        assert "3 pairs |" in buf.getvalue() and "pairs/s" in buf.getvalue()
-    finally:
-        set_progress(old)
-    assert list(progress(range(5), enabled=False)) == list(range(5))
+    assert capsys.readouterr() == ("", "")
+    with pytest.raises(TypeError, match="diffrax progress meter"):
+        jr.Progress("bar", total=3)
+
+
+def test_progress_drives_a_diffrax_meter(capsys):
+    # One implementation: jr.Progress steps a diffrax meter; the fractions printed
+    # are the counts done over the total, ending at 100% exactly once.
+    with jr.Progress(diffrax.TextProgressMeter(minimum_increase=0.0), total=4) as bar:
+        for _ in range(4):
+            bar.update(1)
+    lines = capsys.readouterr().out.split()
+    assert lines == ["0.00%", "25.00%", "50.00%", "75.00%", "100.00%"]
+
+
+def test_long_calls_take_a_progress_meter(capsys):
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    report = jr.controllability(
+        pair,
+        num_samples=4,
+        progress_meter=diffrax.TextProgressMeter(minimum_increase=0.0),
+    )
+    assert report.verdict == "controllable"
+    out = capsys.readouterr().out.split()
+    assert out[0] == "0.00%" and out[-1] == "100.00%"
+    with pytest.raises(TypeError, match="progress_meter"):
+        jr.controllability(pair, num_samples=4, progress_meter=True)

@@ -334,9 +334,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return EXIT_USAGE
-        from .._progress import set_progress
-
-        set_progress(True)
         configure_jax(use_cache=not args.no_cache)
         return int(args.func(args) or 0)
     except SystemExit as e:  # --help, --version
@@ -363,13 +360,6 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_FAILED
-    finally:
-        try:
-            from .._progress import set_progress
-
-            set_progress(False)
-        except ImportError:
-            pass
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def _load_make_table(d: Path):
 
 
 def cmd_bench(args) -> int:
-    from .._progress import Progress
+    from .._progress import Progress, default_meter
 
     d = find_bench_dir(args.dir)
     scripts = [] if args.table_only else bench_scripts(d, args.names)
@@ -71,7 +71,7 @@ def cmd_bench(args) -> int:
         )
         env = dict(os.environ)
         env.setdefault("JAXROLL_BENCH_QUICK", "1" if args.quick else "0")
-        with Progress(len(scripts), "benchmarks", "scripts", enabled=True) as bar:
+        with Progress(default_meter(), len(scripts)) as bar:
             for script in scripts:
                 _note(f"-- {script.name}")
                 cmd = [sys.executable, str(script)] + (

@@ -144,7 +144,7 @@ def _rank_sweep(args, pair, depth: int) -> int:
 
     import jaxroll as jr
 
-    from .._progress import Progress
+    from .._progress import default_meter
 
     body, key, values = _parse_sweep(args.sweep, (args.obj1, args.obj2))
     n1, p1 = parse_spec(args.obj1, "--obj1")
@@ -161,11 +161,15 @@ def _rank_sweep(args, pair, depth: int) -> int:
     except CLIError as e:
         raise CLIError(f"--sweep: {e}") from None
     t0 = time.perf_counter()
-    with Progress(len(values), f"sweep {body}.{key}", "pairs") as bar:
-        rep = jr.rank_sweep(
-            family, values, depth=depth, num_samples=args.samples, seed=args.seed
-        )
-        bar.update(len(values))
+    _note(f"sweep {body}.{key} over {len(values)} values")
+    rep = jr.rank_sweep(
+        family,
+        values,
+        depth=depth,
+        num_samples=args.samples,
+        seed=args.seed,
+        progress_meter=default_meter(),
+    )
     ranks, measure = np.asarray(rep.generic_ranks), np.asarray(rep.measure)
     top = int(rep.rank)
     drops = [

@@ -12,8 +12,6 @@ Two goals:
   u2 returns to where it started (Steps 2 and 3 in one loop); minimise the length.
 """
 
-import sys
-import time
 from typing import Any
 
 import equinox as eqx
@@ -29,6 +27,7 @@ from .._contact import Config, ContactPair, as_config
 from .._curves import FourierLoop
 from .._lift import lift, rechart
 from .._misc import rotation_residual, wrap_angle
+from .._progress import Progress, as_meter, default_meter
 from .._results import RESULTS
 
 
@@ -193,6 +192,7 @@ def design_loop(
     rtol: float = 1e-8,
     atol: float = 1e-8,
     progress: bool = False,
+    progress_meter: Any = None,
 ) -> LoopDesign:
     """Design a closed rolling loop by gradient descent (optax Adam, batched
     restarts, penalty constraints).
@@ -207,7 +207,9 @@ def design_loop(
     - `length_weight`: weight of the squared length in the loss (shorter loops).
     - `scale`: size of the random initial coefficients (plane units).
     - `tol`: accepted final error; `seed`: the restarts' seed.
-    - `progress`: print a progress bar with the best loss to stderr.
+    - `progress_meter`: a diffrax progress meter stepped once per optimisation step
+      (default none); `progress=True` is shorthand for a tqdm bar
+      (`diffrax.TqdmProgressMeter`, or `diffrax.TextProgressMeter` without tqdm).
 
     **Returns:** a `LoopDesign`.
     """
@@ -272,16 +274,15 @@ def design_loop(
     thetas = scale * jax.random.normal(key, (restarts, 4 * harmonics), dtype)
     states = jax.vmap(_optimizer(float(learning_rate), steps).init)(thetas)
     history = []
-    t0 = time.perf_counter()
-    for i in range(steps):
-        thetas, states, losses = _design_step(
-            problem, thetas, states, float(learning_rate), steps
-        )
-        history.append(np.asarray(losses))
-        if progress and ((i + 1) % max(1, steps // 50) == 0 or i + 1 == steps):
-            _progress(i + 1, steps, float(np.min(history[-1])), t0)
-    if progress:
-        sys.stderr.write("\n")
+    if progress and progress_meter is None:
+        progress_meter = default_meter()
+    with Progress(as_meter(progress_meter, "design_loop"), steps) as bar:
+        for _ in range(steps):
+            thetas, states, losses = _design_step(
+                problem, thetas, states, float(learning_rate), steps
+            )
+            history.append(np.asarray(losses))
+            bar.update(1)
     history = np.stack(history)
     final_losses = np.asarray(_penalties(problem, thetas))
     best = int(np.argmin(np.where(np.isfinite(final_losses), final_losses, np.inf)))
@@ -295,14 +296,3 @@ def _holonomy_of(pair: ContactPair, p0: Config, end: Config) -> Array:
     count)."""
     e = rechart(pair, end, p0.charts)
     return wrap_angle(e.psi - p0.psi)
-
-
-def _progress(i: int, n: int, best: float, t0: float) -> None:
-    width = 30
-    done = int(width * i / n)
-    rate = i / max(time.perf_counter() - t0, 1e-9)
-    sys.stderr.write(
-        f"\rdesign_loop [{'#' * done}{'.' * (width - done)}] {i}/{n} "
-        f"{rate:.1f} it/s best loss {best:.3e}"
-    )
-    sys.stderr.flush()
