@@ -35,6 +35,7 @@ from .._curves import Polyline
 from .._custom_types import ConfigCoords
 from .._lift import lift
 from .._misc import safe_norm
+from .._progress import Progress, as_meter
 from .._reach import reachability
 from .._results import RESULTS, result_message, status_result
 from .._types import Plan, Segment
@@ -108,9 +109,10 @@ def _finish(pair, p0, pf, traj, segments, length, tol, detail="") -> Plan:
     )
 
 
-def _lifted_plan(pair, p0, pf, vertices, layout, length, options) -> Plan:
+def _lifted_plan(pair, p0, pf, vertices, layout, length, options, meter=None) -> Plan:
     """Lift the plane polyline `vertices` on obj2 from p0 and check its end against
-    pf: the `Plan` with its segments cut from the polyline by `layout`."""
+    pf: the `Plan` with its segments cut from the polyline by `layout` (`meter`: the
+    lift's progress meter)."""
     rtol, atol, tol, n_save, max_steps = options
     segments = tuple(
         Segment(role, Polyline(v), "obj2")
@@ -125,6 +127,7 @@ def _lifted_plan(pair, p0, pf, vertices, layout, length, options) -> Plan:
         atol=atol,
         n_save=n_save,
         max_steps=max_steps,
+        progress_meter=meter,
         throw=False,
     )
     if length is None:
@@ -224,10 +227,15 @@ class AbstractPlanner(eqx.Module):
         )
 
     @abc.abstractmethod
-    def plan(self, pair: ContactPair, p0: Any, pf: Any) -> Plan:
-        """A rolling path from `p0` to `pf` for `pair` (see `jr.plan`)."""
+    def plan(
+        self, pair: ContactPair, p0: Any, pf: Any, *, progress_meter: Any = None
+    ) -> Plan:
+        """A rolling path from `p0` to `pf` for `pair` (see `jr.plan`);
+        `progress_meter` is a diffrax progress meter (None: silent)."""
 
-    def plan_many(self, pair: ContactPair, p0s: Any, pfs: Any) -> Plan:
+    def plan_many(
+        self, pair: ContactPair, p0s: Any, pfs: Any, *, progress_meter: Any = None
+    ) -> Plan:
         """Plans for a batch of starts and targets in one program (see
         `jr.plan_many`); planners that do not batch raise `ValueError`."""
         raise ValueError(
@@ -286,13 +294,19 @@ class BallPlanePlanner(AbstractPlanner):
                 "jr.default_planner(pair), or jr.ShootingPlanner() for any pair."
             )
 
-    def plan(self, pair: ContactPair, p0: Any, pf: Any) -> Plan:
+    def plan(
+        self, pair: ContactPair, p0: Any, pf: Any, *, progress_meter: Any = None
+    ) -> Plan:
         self._check(pair, "plan")
+        meter = as_meter(progress_meter, "plan")
         p0, pf = _validate(pair, p0, "p0"), _validate(pair, pf, "pf")
-        return _ball_plan(self, pair, p0, pf)
+        return _ball_plan(self, pair, p0, pf, meter)
 
-    def plan_many(self, pair: ContactPair, p0s: Any, pfs: Any) -> Plan:
+    def plan_many(
+        self, pair: ContactPair, p0s: Any, pfs: Any, *, progress_meter: Any = None
+    ) -> Plan:
         self._check(pair, "plan_many")
+        meter = as_meter(progress_meter, "plan_many")
         p0s = p0s if isinstance(p0s, Config) else jax.vmap(Config)(jnp.asarray(p0s))
         pfs = pfs if isinstance(pfs, Config) else jax.vmap(Config)(jnp.asarray(pfs))
         if p0s.coords.ndim != 2 or p0s.coords.shape != pfs.coords.shape:
@@ -300,25 +314,26 @@ class BallPlanePlanner(AbstractPlanner):
                 "plan_many: `p0s` and `pfs` must be batches of the same size, shape "
                 f"(B, 5), got {p0s.coords.shape} and {pfs.coords.shape}."
             )
-        return _ball_plan_many(self, pair, p0s, pfs)
+        return _ball_plan_many(self, pair, p0s, pfs, meter)
 
 
-def _ball_plan_one(planner, pair, p0, pf) -> Plan:
+def _ball_plan_one(planner, pair, p0, pf, meter) -> Plan:
     vertices, _predicted = ball_plan_polylines(pair, p0, pf)
     options = planner._options(p0.coords.dtype)
     return _lifted_plan(
-        pair, p0, pf, vertices, LAYOUT, _polyline_length(vertices), options
+        pair, p0, pf, vertices, LAYOUT, _polyline_length(vertices), options, meter
     )
 
 
 @eqx.filter_jit
-def _ball_plan(planner, pair, p0, pf) -> Plan:
-    return _ball_plan_one(planner, pair, p0, pf)
+def _ball_plan(planner, pair, p0, pf, meter) -> Plan:
+    return _ball_plan_one(planner, pair, p0, pf, meter)
 
 
 @eqx.filter_jit
-def _ball_plan_many(planner, pair, p0s, pfs) -> Plan:
-    return jax.vmap(lambda a, b: _ball_plan_one(planner, pair, a, b))(p0s, pfs)
+def _ball_plan_many(planner, pair, p0s, pfs, meter) -> Plan:
+    # The meter goes to the one vmapped lift, which reports its slowest element.
+    return jax.vmap(lambda a, b: _ball_plan_one(planner, pair, a, b, meter))(p0s, pfs)
 
 
 class ConvexPlanePlanner(AbstractPlanner):
@@ -344,8 +359,11 @@ class ConvexPlanePlanner(AbstractPlanner):
         _check_int(self, "seed", 0)
         _check_int(self, "restarts", 1)
 
-    def plan(self, pair: ContactPair, p0: Any, pf: Any) -> Plan:
+    def plan(
+        self, pair: ContactPair, p0: Any, pf: Any, *, progress_meter: Any = None
+    ) -> Plan:
         _check_pair(pair, "plan")
+        meter = as_meter(progress_meter, "plan")
         if not _is_convex_on_plane(pair):
             raise ValueError(
                 "plan: ConvexPlanePlanner needs a strictly convex obj1 "
@@ -375,20 +393,23 @@ class ConvexPlanePlanner(AbstractPlanner):
             )
 
         n = sum(k for _, k in LAYOUT) - len(LAYOUT) + 1
-        v, _ = search_rounds(
-            pair,
-            p0,
-            pf,
-            make,
-            range(2, n - 1),
-            rounds=5,
-            n_iter=40,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            tol=tol,
-        )
-        return _polyline_plan(pair, p0, pf, v, LAYOUT, options)
+        with Progress(meter, total=6) as bar:  # 5 rounds at most, the final lift
+            v, _ = search_rounds(
+                pair,
+                p0,
+                pf,
+                make,
+                range(2, n - 1),
+                rounds=5,
+                n_iter=40,
+                rtol=rtol,
+                atol=atol,
+                max_steps=max_steps,
+                tol=tol,
+                bar=bar,
+            )
+            out = _polyline_plan(pair, p0, pf, v, LAYOUT, options)
+        return out
 
 
 class ShootingPlanner(AbstractPlanner):
@@ -415,8 +436,11 @@ class ShootingPlanner(AbstractPlanner):
         _check_int(self, "restarts", 1)
         _check_int(self, "n_vertices", 1)
 
-    def plan(self, pair: ContactPair, p0: Any, pf: Any) -> Plan:
+    def plan(
+        self, pair: ContactPair, p0: Any, pf: Any, *, progress_meter: Any = None
+    ) -> Plan:
         _check_pair(pair, "plan")
+        meter = as_meter(progress_meter, "plan")
         p0, pf = _validate(pair, p0, "p0"), _validate(pair, pf, "pf")
         report = reachability(pair, p0, pf)
         if not report.reachable:
@@ -457,20 +481,23 @@ class ShootingPlanner(AbstractPlanner):
             cands = jnp.clip(straight[None] + noise, lo_a[None, None], hi_a[None, None])
             return cands.at[:, 0].set(a).at[:, -1].set(b)
 
-        v, _ = search_rounds(
-            pair,
-            p0,
-            pf,
-            make,
-            range(1, k + 1),
-            rounds=7,
-            n_iter=60,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            tol=tol,
-        )
-        return _polyline_plan(pair, p0, pf, v, (("shooting", k + 2),), options)
+        with Progress(meter, total=8) as bar:  # 7 rounds at most, the final lift
+            v, _ = search_rounds(
+                pair,
+                p0,
+                pf,
+                make,
+                range(1, k + 1),
+                rounds=7,
+                n_iter=60,
+                rtol=rtol,
+                atol=atol,
+                max_steps=max_steps,
+                tol=tol,
+                bar=bar,
+            )
+            out = _polyline_plan(pair, p0, pf, v, (("shooting", k + 2),), options)
+        return out
 
 
 @eqx.filter_jit
@@ -543,6 +570,8 @@ def plan(
     p0: Config | ConfigCoords,
     pf: Config | ConfigCoords,
     planner: AbstractPlanner | None = None,
+    *,
+    progress_meter: Any = None,
     **options,
 ) -> Plan:
     """A rolling path from `p0` to `pf` (the paper's Problem 2, MATH.md section 7).
@@ -562,6 +591,8 @@ def plan(
       shooting polylines (any-pair planner); `rtol`, `atol`: lift tolerances;
       `tol`: accepted final error (default 1e-9 in float64, 1e-3 in float32);
       `n_save`: trajectory samples (default 801); `max_steps`.
+    - `progress_meter`: a diffrax progress meter (default none): the final lift's
+      for the ball, the search rounds' for the other planners.
 
     **Returns:** a `jr.Plan`; `plan.status` is "converged", "unreachable" or
     "failed". Raises `ValueError` for a bad start or target (NaN, outside every
@@ -574,7 +605,9 @@ def plan(
         result.status, result.error
         jr.plan(pair, jnp.zeros(5), result.pf, planner=jr.ShootingPlanner())
     """
-    return _planner_for(pair, planner, options, "plan").plan(pair, p0, pf)
+    return _planner_for(pair, planner, options, "plan").plan(
+        pair, p0, pf, progress_meter=progress_meter
+    )
 
 
 def plan_many(
@@ -582,11 +615,16 @@ def plan_many(
     p0s: Any,
     pfs: Any,
     planner: AbstractPlanner | None = None,
+    *,
+    progress_meter: Any = None,
     **options,
 ) -> Plan:
     """Batched `plan`: `p0s`, `pfs` of shape (B, 5) (or batched `Config`s). One
     jit-compiled, vmapped program; returns a `Plan` whose array fields have a
     leading batch axis (`result`, `error`, `length`, `trajectory`, ...). Batched
     planning is `jr.BallPlanePlanner`'s (a ball on a plane); other planners raise
-    `ValueError`. `planner` and `options` as for `jr.plan`."""
-    return _planner_for(pair, planner, options, "plan_many").plan_many(pair, p0s, pfs)
+    `ValueError`. `planner`, `progress_meter` and `options` as for `jr.plan` (the
+    meter follows the batch's slowest lift)."""
+    return _planner_for(pair, planner, options, "plan_many").plan_many(
+        pair, p0s, pfs, progress_meter=progress_meter
+    )

@@ -113,11 +113,24 @@ def refine_batch(
 
 
 def search_rounds(
-    pair, p0, pf, make_candidates, free, *, rounds, n_iter, rtol, atol, max_steps, tol
+    pair,
+    p0,
+    pf,
+    make_candidates,
+    free,
+    *,
+    rounds,
+    n_iter,
+    rtol,
+    atol,
+    max_steps,
+    tol,
+    bar=None,
 ):
     """Refine batches of candidates (`make_candidates(k)` for round k, one vmapped
     call per round) until one reaches the target to `tol / 100`: returns the best
-    vertices and its residual norm."""
+    vertices and its residual norm. `bar` (a `jr.Progress`) counts the rounds (all
+    of them when the search stops early)."""
     free = tuple(int(i) for i in free)
     best_v, best_r = None, np.inf
     for k in range(rounds):
@@ -128,6 +141,8 @@ def search_rounds(
         i = int(np.argmin(res))
         if best_v is None or res[i] < best_r:
             best_v, best_r = vs[i], float(res[i])
+        if bar is not None:
+            bar.update(1 if best_r > tol * 1e-2 else rounds - k)
         if best_r <= tol * 1e-2:
             break
     return best_v, best_r
