@@ -16,7 +16,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._misc import as_float, safe_norm
 
-HallWord: TypeAlias = int | tuple["HallWord", "HallWord"]
+HallWord: TypeAlias = int | tuple  # a generator index, or a pair of HallWords
 
 # --------------------------------------------------------------------- brackets
 

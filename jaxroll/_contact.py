@@ -32,7 +32,9 @@ class Config(eqx.Module):
     coords: State
     charts: Int[Array, "2"]
 
-    def __init__(self, coords: ArrayLike, charts: ArrayLikeOrSequence = (0, 0)):
+    def __init__(
+        self, coords: ArrayLikeOrSequence, charts: ArrayLikeOrSequence = (0, 0)
+    ):
         self.coords = as_float(coords)
         # Charts known at trace time stay NumPy arrays, so that `chart1`/`chart2` are
         # Python ints and the geometry dispatches statically (no `lax.switch` over

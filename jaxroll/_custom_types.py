@@ -10,7 +10,7 @@ ScalarLike: TypeAlias = Float[ArrayLike, ""]
 # What constructors accept and turn into arrays themselves: arrays, scalars and nested
 # sequences of numbers, e.g. `Polyline([[0, 0], [1, 0]])` or `Config(p, (0, 1))`.
 ArrayLikeOrSequence: TypeAlias = ArrayLike | Sequence
-Coords: TypeAlias = Float[Array, "2"]
+Coords: TypeAlias = Float[ArrayLike, "2"]  # NumPy or JAX
 Point: TypeAlias = Float[Array, "3"]
 Frame: TypeAlias = Float[Array, "3 3"]
 Mat2: TypeAlias = Float[Array, "2 2"]

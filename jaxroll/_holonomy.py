@@ -10,7 +10,7 @@ import numpy as np
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import as_curve
-from ._custom_types import ConfigCoords, Scalar
+from ._custom_types import ChartIndex, ConfigCoords, Scalar
 from ._geometry import geometry_status
 from ._lift import lift, rechart
 from ._misc import as_float, det2, safe_norm
@@ -155,7 +155,7 @@ def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
 def curvature_integral(
     surface: AbstractSurface,
     loop: Any,
-    chart: int = 0,
+    chart: ChartIndex = 0,
     *,
     center: Any = None,
     nodes: int = 24,

@@ -27,11 +27,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike
+from jaxtyping import Array
 
 from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, as_curve
-from ._custom_types import BatchConfigCoords, ChartIndex, ConfigCoords
+from ._custom_types import (
+    ArrayLikeOrSequence,
+    BatchConfigCoords,
+    ChartIndex,
+    ConfigCoords,
+)
 from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
@@ -61,7 +66,7 @@ def _point_status(surface: AbstractSurface, q: Array, chart) -> Array:
     return jnp.where(~inside, 2, jnp.where(singular, 3, 0)).astype(jnp.int32)
 
 
-def rechart(pair: ContactPair, p, charts: ArrayLike) -> Config:
+def rechart(pair: ContactPair, p, charts: ArrayLikeOrSequence) -> Config:
     """The configuration `p` expressed in the charts `charts = (chart1, chart2)`:
     transition maps for both contact points and `psi` re-expressed in the new frames
     (by the principal angle between the old and new `x` axes, so `psi` stays
@@ -414,7 +419,7 @@ def lift(
     dt0: float | None = None,
     stepsize_controller: diffrax.AbstractStepSizeController | None = None,
     max_steps: int = 4096,
-    ts: ArrayLike | None = None,
+    ts: ArrayLikeOrSequence | None = None,
     n_save: int = 101,
     chart_margin: float = 0.5,
     adjoint: diffrax.AbstractAdjoint | None = None,
@@ -818,7 +823,7 @@ def lift_many(
     chunk_size: int = 256,
     balance: bool = True,
     devices: Any = None,
-    ts: ArrayLike | None = None,
+    ts: ArrayLikeOrSequence | None = None,
     n_save: int = 2,
     progress_meter: Any = None,
     throw: bool = True,

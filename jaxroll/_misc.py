@@ -1,7 +1,7 @@
 """Small numerical helpers shared by several modules."""
 
 import jax.numpy as jnp
-from jaxtyping import Array
+from jaxtyping import Array, ArrayLike
 
 
 def default_float():
@@ -72,7 +72,7 @@ def eps(dtype) -> float:
     return float(jnp.finfo(dtype).eps)
 
 
-def wrap_angle(a: Array) -> Array:
+def wrap_angle(a: ArrayLike) -> Array:
     """Angle modulo 2*pi into (-pi, pi]."""
     return a - 2 * jnp.pi * jnp.round(a / (2 * jnp.pi))
 

@@ -8,9 +8,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike
+from jaxtyping import Array
 
 from ._contact import ContactPair
+from ._custom_types import ArrayLikeOrSequence
 from ._progress import Progress, as_meter
 from ._rank import _CHUNK, _evaluate, _strong, default_rtol, sample_configs
 
@@ -92,7 +93,7 @@ def _zoom(evaluate, measure, triple, per_round, max_rounds, xtol):
 
 def rank_sweep(
     family: Callable[[Array], ContactPair],
-    params: ArrayLike,
+    params: ArrayLikeOrSequence,
     *,
     depth: int = 3,
     num_samples: int = 16,

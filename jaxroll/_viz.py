@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from ._custom_types import ArrayLikeOrSequence
+
 ROLE_COLORS = {
     "step 1": "#1f77b4",
     "bracket": "#ff7f0e",
@@ -638,8 +640,8 @@ def animate(pair, plan, path=None, *, frames: int = 30, fps: int = 10, mesh: int
 
 
 def rank_map(
-    params: Sequence[float],
-    sigma_min: Sequence[float],
+    params: ArrayLikeOrSequence,
+    sigma_min: ArrayLikeOrSequence,
     *,
     ranks: Sequence[int] | None = None,
     dim: int | None = None,

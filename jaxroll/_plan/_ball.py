@@ -13,7 +13,7 @@ rotation block of `pair.pose`); the contact point on the ball is `R^T (0, 0, -r)
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array
+from jaxtyping import Array, ArrayLike
 
 from .._misc import safe_norm
 
@@ -131,7 +131,7 @@ def loop_holonomy(s: Array, radius: Array) -> Array:
     return -jnp.arctan2(M[1, 0], M[0, 0])
 
 
-def step3_loop(R: Array, l: Array, sign: Array, radius: Array, start: Array):
+def step3_loop(R: Array, l: Array, sign: Array, radius: ArrayLike, start: Array):
     """The Step 3 loop: the Step 2B polygon of parameter `l` (mirrored when
     `sign < 0`), then the same polygon aimed back at the start point. Its plane trace
     and its trace on the ball are closed; its holonomy runs from 0 (l = 0) to pi
