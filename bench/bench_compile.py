@@ -4,6 +4,8 @@ case in a fresh process, float64, CPU.
 Cases:
 - `lift`: `jr.lift` of a unit ball on the plane along a 3-segment polyline (first
   call: trace + compile + run; then the median of 5 warm calls).
+- Every case reports wall time (`first_s`) and the process's CPU time (`cpu_s`, all
+  threads), which is less sensitive to other load on a shared machine.
 - `compose`: the public-API Lie frame of `bench/bench_lie.py` (`rolling_fields`
   columns composed with `jr.lie_bracket`, then the SVD; jit + vmap), unit ball on a
   ball of radius 2: lower + compile.
@@ -44,15 +46,15 @@ def _case(name: str) -> dict:
             jnp.array([[0.0, 0.0], [0.8, 0.1], [0.7, 0.9], [-0.2, 0.6]])
         )
         p0 = jnp.array([0.0, 0.0, 0.0, 0.0, 0.3])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         jax.block_until_ready(jr.lift(pair, p0, curve).final_state)
-        first = time.perf_counter() - t
+        first, cpu = time.perf_counter() - t, time.process_time() - c
         warm = []
         for _ in range(5):
             t = time.perf_counter()
             jax.block_until_ready(jr.lift(pair, p0, curve).final_state)
             warm.append(time.perf_counter() - t)
-        return {"first_s": first, "warm_s": float(np.median(warm))}
+        return {"first_s": first, "cpu_s": cpu, "warm_s": float(np.median(warm))}
     if name == "plan":
         pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
         rng = np.random.default_rng(5)
@@ -62,10 +64,16 @@ def _case(name: str) -> dict:
             )
         )
         pf = jnp.asarray([0.3, -1.0, 1.0, -0.5, -1.2])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = jr.plan(pair, p0, pf)
-        first = time.perf_counter() - t
-        return {"first_s": first, "status": res.status, "error": float(res.error)}
+        first, cpu = time.perf_counter() - t, time.process_time() - c
+        status = str(res.status)
+        return {
+            "first_s": first,
+            "cpu_s": cpu,
+            "status": status,
+            "error": float(res.error),
+        }
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
     P = jnp.asarray(
         np.random.default_rng(0).uniform(
@@ -92,9 +100,9 @@ def _case(name: str) -> dict:
             gv = jr.growth_vector(pair, p, 3, throw=False)
             return gv.frame, gv.singular_values[-1]
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     jax.jit(jax.vmap(frame)).lower(P).compile()
-    return {"first_s": time.perf_counter() - t}
+    return {"first_s": time.perf_counter() - t, "cpu_s": time.process_time() - c}
 
 
 def main():
@@ -127,6 +135,7 @@ def main():
     summary = {
         name: {
             "first_s_median": float(np.median([x["first_s"] for x in runs])),
+            "cpu_s_median": float(np.median([x["cpu_s"] for x in runs])),
             "runs": runs,
         }
         for name, runs in rows.items()

@@ -280,6 +280,13 @@ class _Problem(eqx.Module):
         return bad(state), charts, bad(pose), bad(omega), bad(s)
 
 
+@eqx.filter_jit
+def _saved_rows(problem: _Problem, ts: Array, ys: Array):
+    """`problem.outputs` at every saved time, as one compiled program: called
+    eagerly, the geometry of each row would otherwise run (and compile) op by op."""
+    return jax.vmap(problem.outputs)(ts, ys)
+
+
 class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """Wraps a diffrax solver: after each step, moves contact points near a chart edge
     to a better chart (`_Problem.switch`) and resets the wrapped solver's state for
@@ -618,7 +625,7 @@ def lift(
         rows = np.concatenate([(ts_concrete == 1.0).astype(np.int64), [1]])
         ys = jax.tree_util.tree_map(lambda x: x[rows], ys)
     ts_all = jnp.concatenate([ts, t1[None]])
-    states, charts, poses, omega, length = jax.vmap(problem.outputs)(ts_all, ys)
+    states, charts, poses, omega, length = _saved_rows(problem, ts_all, ys)
     fstate, fcharts, flength = states[-1], charts[-1], length[-1]
     states, charts, poses, omega, length = (
         x[:-1] for x in (states, charts, poses, omega, length)

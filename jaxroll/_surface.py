@@ -311,13 +311,15 @@ class AbstractSurface(eqx.Module):
 
 def _static_chart(chart: ChartIndex) -> int | None:
     """`chart` as a Python int when it is known at trace time (a Python or NumPy
-    integer, or a 0-d NumPy integer array), else None."""
+    integer, or a concrete 0-d integer array: eagerly, a switch would compile a
+    program of every branch), else None."""
     if isinstance(chart, (int, np.integer)) and not isinstance(chart, bool):
         return int(chart)
     if (
-        isinstance(chart, np.ndarray)
+        isinstance(chart, (np.ndarray, jax.Array))
+        and not isinstance(chart, jax.core.Tracer)
         and chart.shape == ()
-        and np.issubdtype(chart.dtype, np.integer)
+        and jnp.issubdtype(chart.dtype, jnp.integer)
     ):
         return int(chart)
     return None
