@@ -149,7 +149,7 @@ def _per_element(table: tuple[str, ...], index: np.ndarray) -> str | np.ndarray:
     return str(out) if out.ndim == 0 else out
 
 
-def result_name(result: diffrax.RESULTS) -> str | np.ndarray:
+def result_name(result: RESULTS | diffrax.RESULTS) -> str | np.ndarray:
     """The name of a result code (`"successful"`, `"max_steps"`, `"dt_min_reached"`,
     ...): a `str` for one result, a NumPy array of `str` of the batch's shape for a
     batched one (from `jax.vmap`, `jr.lift_many`, `jr.plan_many`). A diffrax or
@@ -161,7 +161,7 @@ def result_name(result: diffrax.RESULTS) -> str | np.ndarray:
     return _per_element(NAMES, _concrete(result, "result_name"))
 
 
-def result_message(result: diffrax.RESULTS) -> str | np.ndarray:
+def result_message(result: RESULTS | diffrax.RESULTS) -> str | np.ndarray:
     """The message of a result code (`""` for success), per element as
     `jr.result_name`."""
     return _per_element(_MESSAGES, _concrete(result, "result_message"))

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.special
+from conftest import raises_structure
 
 import jaxroll as jr
 from jaxroll import curves
@@ -794,7 +795,7 @@ def test_pose_check_needs_a_finite_trajectory():
     ],
 )
 def test_structure_errors_name_expected_and_actual(call, error, message):
-    with pytest.raises(error, match=message):
+    with raises_structure(error, message):
         call()
 
 

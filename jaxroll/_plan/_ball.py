@@ -73,7 +73,7 @@ def step2b_x(l: Array) -> Array:
     return sol.value
 
 
-def step2b_polygon(l: Array, radius: Array) -> Array:
+def step2b_polygon(l: Array, radius: ArrayLike) -> Array:
     """The plane polygon A(0,0) -> B(x,0) -> C(x, pi/2) -> D -> A of Step 2B, D the
     mirror image of B in the line AC, scaled by the radius: moves the contact point
     on the ball by `l` (radians of arc). Shape (5, 2)."""
