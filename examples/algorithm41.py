@@ -1,5 +1,5 @@
 """Algorithm 4.1 of Li & Canny (1990) end to end: path planning for a ball rolling
-on the plane (MATH.md section 7).
+on the plane (docs/math.md section 7).
 
 Step 1 rolls straight to the target's contact point on the plane; Step 2 rolls
 around closed plane polygons (Lemma 4.1 squares, then one Step 2B polygon) that

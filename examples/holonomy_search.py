@@ -1,6 +1,6 @@
 """Step 3 of Algorithm 4.1 by search: lift 10^4 random closed plane loops at once and
 keep the one whose trace on the ball closes too and whose holonomy is closest to a
-wanted delta psi (MATH.md section 7: "lift many candidate loops at once, keep those
+wanted delta psi (docs/math.md section 7: "lift many candidate loops at once, keep those
 whose plane trace closes and whose delta psi matches").
 
 The candidates are `jr.curves.FourierLoop`s through the start point on the plane

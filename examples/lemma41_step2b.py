@@ -1,5 +1,5 @@
 """Lemma 4.1 and Step 2B of Li & Canny (1990): moving the ball's contact point by
-rolling around closed plane polygons (Lie-bracket motions, MATH.md section 7).
+rolling around closed plane polygons (Lie-bracket motions, docs/math.md section 7).
 
 Lemma 4.1: rolling a unit ball around the plane square of side pi/2 moves its
 contact point by pi/2 along a great circle and turns psi by pi/2; the square's

@@ -1,4 +1,4 @@
-"""Lie brackets and Hall bases of vector fields (MATH.md section 4).
+"""Lie brackets and Hall bases of vector fields (docs/math.md section 4).
 
 `lie_bracket` composes vector fields with jvps; `hall_basis` lists iterated brackets
 without redundant elements; `lie_frame` evaluates a whole Hall basis of a frame of
@@ -23,7 +23,7 @@ HallWord: TypeAlias = int | tuple  # a generator index, or a pair of HallWords
 
 class LieBracket(eqx.Module):
     """The Lie bracket `[X, Y](p) = DY(p) X(p) - DX(p) Y(p)` of two vector fields
-    (MATH.md section 4), itself a vector field: call it as `Z(p, *args)`.
+    (docs/math.md section 4), itself a vector field: call it as `Z(p, *args)`.
 
     `X(p, *args)` and `Y(p, *args)` map a point `p` of shape (n,) to a tangent vector
     of shape (n,); the extra `args` are passed through and not differentiated. Made
@@ -53,7 +53,7 @@ def lie_bracket(X: Callable, Y: Callable) -> LieBracket:
     positional arguments are passed through: `X(p, *args)`). Any JAX-traceable field
     works, including other brackets.
 
-    **Returns:** a callable `Z` with `Z(p) = DY(p) X(p) - DX(p) Y(p)` (two jvps, MATH.md
+    **Returns:** a callable `Z` with `Z(p) = DY(p) X(p) - DX(p) Y(p)` (two jvps, docs/math.md
     section 4). Flowing along `X, Y, -X, -Y` for time `s` each moves `p` by
     `s^2 Z(p) + O(s^3)`.
 
@@ -82,7 +82,7 @@ def hall_basis(num_generators: int, depth: int) -> tuple[HallWord, ...]:
     A generator is its index `i` (0-based: `0` is X1); a bracket `[A, B]` is the pair
     `(A, B)`. With the basis ordered by degree (and by construction within a degree),
     `(A, B)` is a Hall word when `A < B` and, if `B = (B1, B2)`, `B1 <= A`. For two
-    generators this gives X1, X2, [X1,X2], [X1,[X1,X2]], [X2,[X1,X2]], ... (MATH.md
+    generators this gives X1, X2, [X1,X2], [X1,[X1,X2]], [X2,[X1,X2]], ... (docs/math.md
     section 4's X3, X4, X5); the number of words of degree k is Witt's formula
     `(1/k) sum_{d|k} mu(d) m^(k/d)`: 2, 1, 2, 3, 6, 9, ... for m = 2.
     """

@@ -1,4 +1,4 @@
-"""The physical check of a rolling trajectory (MATH.md section 2): no slip, no spin.
+"""The physical check of a rolling trajectory (docs/math.md section 3): no slip, no spin.
 
 Independent of charts: from the sampled poses alone (central finite differences in
 time, fourth order by default), the material point of obj1 at the contact must have zero velocity relative

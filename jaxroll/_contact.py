@@ -1,8 +1,8 @@
 """Contact pairs, configurations, Montana's kinematic equations and relative poses.
 
 obj1 rolls on obj2. A configuration is `p = (u1, u2, psi)` plus the chart of each
-contact point (MATH.md section 2); the rolling fields are the paper's eq. (10)/(11)
-(MATH.md section 3).
+contact point (docs/math.md section 2); the rolling fields are the paper's eq. (10)/(11)
+(docs/math.md section 3).
 """
 
 from typing import Any
@@ -223,7 +223,7 @@ class ContactPair(eqx.Module):
         return error_if(x, status != 0, status_result(status), "ContactPair: ")
 
     def relative_curvature(self, p, *, check: bool = True) -> Array:
-        """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (MATH.md section 2). Shape (2, 2).
+        """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (docs/math.md section 2). Shape (2, 2).
         `check`: raise for an invalid configuration (as `rolling_fields`; a singular
         relative curvature is returned, not raised)."""
         p = self.config(p)
@@ -240,7 +240,7 @@ class ContactPair(eqx.Module):
     def rolling_fields(
         self, p: Config | ConfigCoords, *, check: bool = True
     ) -> Float[Array, "dim 2"]:
-        """The rolling vector fields `[X1 X2]` (the paper's eq. (10)-(11); MATH.md
+        """The rolling vector fields `[X1 X2]` (the paper's eq. (10)-(11); docs/math.md
         section 3): `p' = X1(p) w_x + X2(p) w_y` for rolling with angular velocity
         `(w_x, w_y, 0)` in obj1's contact frame and no slip.
 
@@ -274,7 +274,7 @@ class ContactPair(eqx.Module):
         check: bool = True,
     ) -> Float[Array, " dim"]:
         """`p'` from Montana's kinematic equations of contact (the paper's Theorem 2.1;
-        MATH.md section 3), sliding and spinning included.
+        docs/math.md section 3), sliding and spinning included.
 
         `omega`, `v` (3,): angular velocity of obj1 relative to obj2 and the slip
         velocity of obj1's contact point, both in obj1's contact frame `x1, y1, n1`.
@@ -346,7 +346,7 @@ class ContactPair(eqx.Module):
         return f1.frame, f1.point, f2.frame, f2.point
 
     def pose(self, p: Config | ConfigCoords, *, check: bool = True) -> Pose:
-        """Relative pose of obj1 in obj2's frame (MATH.md section 2), a (4, 4)
+        """Relative pose of obj1 in obj2's frame (docs/math.md section 2), a (4, 4)
         homogeneous matrix mapping obj1 body coordinates to obj2 coordinates:
         `R12 = F2 Q(psi)^T F1^T`, `o12 = c2 - R12 c1`."""
         p = self.config(p)

@@ -1,5 +1,5 @@
 """Local geometry of a chart: the Gaussian frame and the metric, curvature and torsion
-forms (MATH.md section 1), as data (`PointFrame`, `Geometry`) and as the generic
+forms (docs/math.md section 1), as data (`PointFrame`, `Geometry`) and as the generic
 formulas that build them from a chart's derivatives.
 
 This module sits below `_surface.py`: a surface's default `_frame` and `_geometry`
@@ -50,7 +50,7 @@ class PointFrame(eqx.Module):
 
 
 class Geometry(eqx.Module):
-    """Local geometry of a surface at a point of one chart (MATH.md section 1).
+    """Local geometry of a surface at a point of one chart (docs/math.md section 1).
 
     Fields (shapes for one point):
     - `point` (3,): `f(q)` in the body's frame.
@@ -148,7 +148,7 @@ def _frame_parts(fu: Array, fv: Array, sign):
 
 
 def frame_from_jacobian(point: Point, jac: Array, sign) -> PointFrame:
-    """The Gaussian frame (MATH.md section 1) from `J = [f_u f_v]` (3, 2); `sign` is
+    """The Gaussian frame (docs/math.md section 1) from `J = [f_u f_v]` (3, 2); `sign` is
     the chart's orientation (+1 if `f_u x f_v` points out of the body)."""
     x, y, n, _, _, _, normal_scale = _frame_parts(jac[:, 0], jac[:, 1], sign)
     return PointFrame(
@@ -157,7 +157,7 @@ def frame_from_jacobian(point: Point, jac: Array, sign) -> PointFrame:
 
 
 def forms_from_jet(val: Point, jac: Array, hess: Array, sign) -> Geometry:
-    """The Gaussian frame and forms (MATH.md section 1) from the chart's jet
+    """The Gaussian frame and forms (docs/math.md section 1) from the chart's jet
     `(f, J, H)`; `sign` is the chart's orientation."""
     fu, fv = jac[:, 0], jac[:, 1]
     fuu, fuv, fvv = hess[:, 0, 0], hess[:, 0, 1], hess[:, 1, 1]

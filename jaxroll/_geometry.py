@@ -60,7 +60,7 @@ def geometry(
     - `check`: raise (under jit too, via `equinox.error_if`) if `q` is non-finite,
       outside the chart's domain, or the chart is singular there.
 
-    **Returns:** a `jr.Geometry` (MATH.md section 1).
+    **Returns:** a `jr.Geometry` (docs/math.md section 1).
 
     **Example:** `jr.geometry(jr.Sphere(2.0), jnp.array([0.3, 0.1])).curvature` is
     `I/2`.

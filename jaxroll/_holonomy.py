@@ -1,5 +1,5 @@
 """Holonomy of closed contact loops and the Gauss-Bonnet comparison (the paper's
-Proposition 4.2; MATH.md section 6)."""
+Proposition 4.2; docs/math.md section 6)."""
 
 from typing import Any, Literal
 

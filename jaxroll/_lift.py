@@ -1,6 +1,6 @@
 """Lifts of contact curves (the paper's Proposition 4.1 and Corollary 4.1).
 
-A curve on one body's surface determines the rolling motion uniquely (MATH.md section
+A curve on one body's surface determines the rolling motion uniquely (docs/math.md section
 5). With the curve on body `c` (its chart coordinates `u_c(t)` given) and the other
 body `o`:
 
@@ -252,7 +252,7 @@ class _Problem(eqx.Module):
 
     def outputs(self, t, y):
         """One saved row: the state in charts away from their edges, the pose (as
-        `pair.pose`) and the rolling inputs (MATH.md section 5)."""
+        `pair.pose`) and the rolling inputs (docs/math.md section 5)."""
         finite = jnp.all(jnp.isfinite(y))
         # Accepted steps end inside the domain of their chart (`_ChartSwitching`), so
         # a saved row interpolated within a step is in its chart's domain too.
@@ -435,7 +435,7 @@ def lift(
     throw: bool = True,
 ) -> Trajectory:
     """Roll `pair.obj1` on `pair.obj2` so that the contact point follows `curve`
-    (Proposition 4.1 / Corollary 4.1; MATH.md section 5), no slip and no spin.
+    (Proposition 4.1 / Corollary 4.1; docs/math.md section 5), no slip and no spin.
 
     **Arguments:**
 

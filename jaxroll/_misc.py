@@ -78,13 +78,13 @@ def wrap_angle(a: ArrayLike) -> Array:
 
 
 def rot_psi(psi: Array) -> Array:
-    """R_psi = [[cos, -sin], [-sin, -cos]] (MATH.md section 2; R_psi @ R_psi = I)."""
+    """R_psi = [[cos, -sin], [-sin, -cos]] (docs/math.md section 2; R_psi @ R_psi = I)."""
     c, s = jnp.cos(psi), jnp.sin(psi)
     return jnp.stack([jnp.stack([c, -s]), jnp.stack([-s, -c])])
 
 
 def q_psi(psi: Array) -> Array:
-    """Q(psi): [x2 y2 n2] = [x1 y1 n1] Q(psi) (MATH.md section 2)."""
+    """Q(psi): [x2 y2 n2] = [x1 y1 n1] Q(psi) (docs/math.md section 2)."""
     c, s = jnp.cos(psi), jnp.sin(psi)
     z = jnp.zeros_like(c)
     o = jnp.ones_like(c)
@@ -97,5 +97,5 @@ J2 = ((0.0, -1.0), (1.0, 0.0))
 
 
 def j2(dtype) -> Array:
-    """J = [[0, -1], [1, 0]] (MATH.md section 3)."""
+    """J = [[0, -1], [1, 0]] (docs/math.md section 3)."""
     return jnp.asarray(J2, dtype=dtype)

@@ -54,7 +54,7 @@ def _pair_fields(pair: ContactPair, charts: Int[ArrayLike, "2"]) -> Callable:
 
 class GrowthVector(eqx.Module):
     """Ranks of the successive spans of the rolling fields and their brackets at one
-    configuration (Algorithm 3.1; MATH.md section 4). Made by `jr.growth_vector`.
+    configuration (Algorithm 3.1; docs/math.md section 4). Made by `jr.growth_vector`.
 
     Fields:
     - `ranks` (depth,) int32: `ranks[k-1]` is the rank of the span of all Hall
@@ -137,7 +137,7 @@ def growth_vector(
     throw: bool = True,
 ) -> GrowthVector:
     """Growth vector of the rolling distribution at one configuration (Algorithm
-    3.1; MATH.md section 4).
+    3.1; docs/math.md section 4).
 
     **Arguments:**
     - `pair`: a `jr.ContactPair` (the disk included, dim P = 4).
@@ -320,7 +320,7 @@ _VERDICTS = ("controllable", "generic", "leaf", "varying")
 
 
 class ControllabilityReport(eqx.Module):
-    """Algorithm 3.1 over sampled configurations (MATH.md section 4). Made by
+    """Algorithm 3.1 over sampled configurations (docs/math.md section 4). Made by
     `jr.controllability`; `print(report)` says what it found in words.
 
     Fields (arrays are NumPy, one row per configuration kept):
@@ -421,7 +421,7 @@ def controllability(
     progress_meter: Any = None,
 ) -> ControllabilityReport:
     """Existence of motion for a pair: the paper's Algorithm 3.1 over sampled
-    configurations (MATH.md section 4).
+    configurations (docs/math.md section 4).
 
     Samples `num_samples` configurations in every pair of charts of the two bodies
     (`jr.sample_configs` with `seed`, `margin`, `extent`), evaluates the growth vector at all of them in one batched,

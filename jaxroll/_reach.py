@@ -91,7 +91,7 @@ def reachability(
     throw: bool = False,
 ) -> Reachability:
     """Can `pf` be reached from `p0` by rolling? (Algorithm 3.1, outputs b and c;
-    MATH.md section 4.)
+    docs/math.md section 4.)
 
     If the brackets span dim P at `p0`, yes (Chow's theorem; `residual` 0). If they
     span only r < dim P (an integrable distribution, e.g. two equal balls), the

@@ -3,7 +3,7 @@
 A surface is an `equinox.Module` holding its shape parameters as array fields (so they
 can be differentiated and vmapped) and a fixed number of charts `f_i: U_i -> R^3`, each
 with a box domain `U_i = (lower, upper)` and an orientation sign chosen so that the
-Gaussian frame's normal points *out* of the body (MATH.md section 1).
+Gaussian frame's normal points *out* of the body (docs/math.md section 1).
 
 Chart indices may be Python ints (static dispatch) or traced integer arrays
 (`jax.lax.switch`), so lifts can change chart under `jit` and `vmap`.
@@ -136,7 +136,7 @@ class AbstractSurface(eqx.Module):
     - `_frame(q, i)`: a `jr.PointFrame`, the point, Gaussian frame and regularity
       from first derivatives only (default: two jvps of `_embed`);
     - `_geometry(q, i)`: a `jr.Geometry`, the frame and forms (default: the formulas
-      of MATH.md section 1 applied to `_jet`);
+      of docs/math.md section 1 applied to `_jet`);
     - `inverse(point, chart)` with a closed form (default: Gauss-Newton).
 
     The public methods (`embed`, `jet`, `frame`, `local_geometry`, `inverse`) take
@@ -179,7 +179,7 @@ class AbstractSurface(eqx.Module):
     @property
     def sphere_radius(self) -> Array | None:
         """The radius if the surface is a round sphere centred at the body origin in
-        the paper's two charts (MATH.md section 1), else None: the rolling equations
+        the paper's two charts (docs/math.md section 1), else None: the rolling equations
         of such a ball are linear on SO(3) (closed-form lifts, Algorithm 4.1)."""
         return None
 
@@ -209,7 +209,7 @@ class AbstractSurface(eqx.Module):
         return frame_from_jacobian(point, jac, float(self.orientation(i)))
 
     def _geometry(self, q: Coords, i: int) -> Geometry:
-        """Frame and forms of chart `i` at `q` (MATH.md section 1). Default: the
+        """Frame and forms of chart `i` at `q` (docs/math.md section 1). Default: the
         generic formulas applied to `_jet`; the sphere and the plane override it
         with closed forms. An override must agree with the default (tests check
         every built-in)."""
@@ -241,7 +241,7 @@ class AbstractSurface(eqx.Module):
 
     def local_geometry(self, q: Coords, chart: ChartIndex = 0) -> Geometry:
         """The `jr.Geometry` (frame, metric, curvature, torsion, ...) at `q` in
-        `chart` (MATH.md section 1), without value checks: for code that reports
+        `chart` (docs/math.md section 1), without value checks: for code that reports
         singular points itself (lifts, result codes). `jr.geometry(surface, q,
         chart)` is the checked version."""
         _check_chart(self, chart)
@@ -425,7 +425,7 @@ def _sphere_frame(q, i, r) -> PointFrame:
 
 
 def _sphere_geometry(q, i, r) -> Geometry:
-    """Closed-form geometry of a sphere's chart `i` (MATH.md section 1): the frame
+    """Closed-form geometry of a sphere's chart `i` (docs/math.md section 1): the frame
     of `_sphere_frame`, `K = I / r`, `M = diag(r, +-r cos u)` (+ in chart 0; - in
     chart 1, whose normal is flipped outward) and `T = (0, -tan(u) / r)` in both
     charts."""
@@ -461,7 +461,7 @@ _SPHERE_DOMAIN = ((-math.pi / 2, -math.pi), (math.pi / 2, math.pi))
 
 
 class Sphere(AbstractSurface):
-    """Sphere of radius `radius` with the paper's two charts (MATH.md section 1).
+    """Sphere of radius `radius` with the paper's two charts (docs/math.md section 1).
 
     Chart 0: `f(u, v) = (r cos u cos v, -r cos u sin v, r sin u)`.
     Chart 1: `f-bar(u, v) = (-r cos u cos v, r sin u, r cos u sin v)`.
@@ -845,7 +845,7 @@ class Atlas(AbstractSurface):
 
     The capabilities may be declared: `strictly_convex=True` for a closed, strictly
     convex body; `sphere_radius=r` for a round sphere of radius `r` centred at the
-    body origin in the paper's two charts (MATH.md section 1).
+    body origin in the paper's two charts (docs/math.md section 1).
     """
 
     charts: tuple[AbstractSurface, ...]

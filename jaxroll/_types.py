@@ -33,7 +33,7 @@ class Trajectory(eqx.Module):
     - `charts` (N, 2) int32: `(chart1, chart2)` at each save time.
     - `poses` (N, 4, 4): relative pose of obj1 in obj2's frame (`pair.pose`).
     - `omega` (N, 2): rolling inputs `(w_x, w_y)`, obj1's angular velocity relative to
-      obj2 in obj1's contact frame, per unit of `t` (MATH.md section 5; the right-hand
+      obj2 in obj1's contact frame, per unit of `t` (docs/math.md section 5; the right-hand
       value at a corner).
     - `length` (N,): length rolled so far (arc length of the contact curve, the same
       on both bodies).

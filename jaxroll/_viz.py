@@ -5,7 +5,7 @@ Every function returns its matplotlib `Figure` and saves it when given `path=`
 matplotlib is imported only when a picture is drawn, so `import jaxroll` works
 without it; without a display the Agg backend is used.
 
-Colours follow the roles of a plan's segments (Algorithm 4.1, MATH.md section 7):
+Colours follow the roles of a plan's segments (Algorithm 4.1, docs/math.md section 7):
 "step 1", "bracket", "holonomy", "shooting", "design".
 """
 
@@ -652,7 +652,7 @@ def rank_map(
 ):
     """Smallest singular value of the (scaled) bracket frame against a parameter of
     a family of pairs (e.g. the radius ρ of obj2 for a unit ball on a ball): where it
-    dips to round-off the distribution loses rank (Algorithm 3.1; MATH.md section 4).
+    dips to round-off the distribution loses rank (Algorithm 3.1; docs/math.md section 4).
 
     **Arguments:** `params` (P,), `sigma_min` (P,) (e.g. the last of
     `jr.growth_vector(...).singular_values[-1]`, vmapped over the family); `ranks`

@@ -1,1 +1,1 @@
-"""Path planning (MATH.md section 7): Algorithm 4.1 and the general planners."""
+"""Path planning (docs/math.md section 7): Algorithm 4.1 and the general planners."""

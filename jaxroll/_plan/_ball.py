@@ -1,4 +1,4 @@
-"""Algorithm 4.1 for a ball of radius r rolling on the plane (MATH.md section 7).
+"""Algorithm 4.1 for a ball of radius r rolling on the plane (docs/math.md section 7).
 
 For the ball, the lift of a straight plane segment of length s in direction d is a
 rotation of the ball by s/r about the horizontal axis `e_z x d` (Proposition 4.1 in

@@ -1,4 +1,4 @@
-"""`jr.plan`: rolling paths between two contact configurations (MATH.md section 7).
+"""`jr.plan`: rolling paths between two contact configurations (docs/math.md section 7).
 
 A planner is a strategy: an `equinox.Module` holding its options (all static), with
 `plan(pair, p0, pf) -> Plan` (and `plan_many` where it batches). Three ship:
@@ -264,7 +264,7 @@ def _is_convex_on_plane(pair: ContactPair) -> bool:
 
 class BallPlanePlanner(AbstractPlanner):
     """Algorithm 4.1 of Li & Canny (1990), section 4, exactly, for a round ball on
-    the plane (MATH.md section 7): Step 1 rolls straight along the plane from u2^0
+    the plane (docs/math.md section 7): Step 1 rolls straight along the plane from u2^0
     to u2^f; Step 2 moves the ball's contact point to u1^f by Lemma 4.1 squares and
     one Step 2B polygon; Step 3 matches the remaining angle psi^f - psi with one loop
     that is closed on the plane and on the ball (found by a grid and Newton search
@@ -337,7 +337,7 @@ def _ball_plan_many(planner, pair, p0s, pfs, meter) -> Plan:
 
 
 class ConvexPlanePlanner(AbstractPlanner):
-    """Algorithm 4.1's three steps (Li & Canny 1990, section 4; MATH.md section 7)
+    """Algorithm 4.1's three steps (Li & Canny 1990, section 4; docs/math.md section 7)
     for any strictly convex obj1 on the plane, where Steps 2 and 3 have no closed
     form. Step 1 is the straight plane segment from u2^0 to u2^f; Steps 2 and 3
     (bracket loops and the holonomy loop, closed in the plane) start from the ball's
@@ -414,7 +414,7 @@ class ConvexPlanePlanner(AbstractPlanner):
 
 class ShootingPlanner(AbstractPlanner):
     """Shooting for any pair (Li & Canny 1990, section 3's controllability makes a
-    path exist; MATH.md section 7 for the search): first `jr.reachability` decides
+    path exist; docs/math.md section 7 for the search): first `jr.reachability` decides
     whether the target is on the leaf reachable from the start (a `Plan` with
     `RESULTS.unreachable` if not); then polylines in obj2's chart (p0's) from u2^0
     to u2^f, so that u2 ends exactly at the target, with `n_vertices` free interior
@@ -574,7 +574,7 @@ def plan(
     progress_meter: Any = None,
     **options,
 ) -> Plan:
-    """A rolling path from `p0` to `pf` (the paper's Problem 2, MATH.md section 7).
+    """A rolling path from `p0` to `pf` (the paper's Problem 2, docs/math.md section 7).
 
     **Arguments:**
     - `pair`: a `jr.ContactPair`.

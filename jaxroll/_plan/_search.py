@@ -1,5 +1,5 @@
 """Polyline refinement through the lift: the search machinery of the convex-on-plane
-and shooting planners (MATH.md section 7, Step 3's "lift many candidates, keep the
+and shooting planners (docs/math.md section 7, Step 3's "lift many candidates, keep the
 best, refine").
 
 A candidate is a plane-chart polyline on obj2; its free vertices are refined by
