@@ -216,6 +216,12 @@ class AbstractSurface(eqx.Module):
         val, jac, hess = self._jet(q, i)
         return forms_from_jet(val, jac, hess, float(self.orientation(i)))
 
+    def _uses_default(self, hook: str) -> bool:
+        """Whether `hook` (`"_frame"` or `"_geometry"`) is the generic default in
+        every chart (static). The defaults' formulas do not depend on the chart, so
+        with a traced chart only the chart's derivatives need the switch."""
+        return getattr(type(self), hook) is getattr(AbstractSurface, hook)
+
     # ---------------------------------------------------------------- public API
 
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
@@ -237,7 +243,15 @@ class AbstractSurface(eqx.Module):
         **Example:** `jr.Sphere(2.0).frame(jnp.zeros(2)).frame[:, 2]` is the
         outward normal `(1, 0, 0)`."""
         _check_chart(self, chart)
-        return _chart_switch(self, chart, self._frame, _check_q(q))
+        q = _check_q(q)
+        if _static_chart(chart) is None and self._uses_default("_frame"):
+            # A traced chart: the switch inside the jvps (over the embeddings only)
+            # and the frame formula once, not once per branch.
+            point, jac = autodiff_jacobian(lambda q: self.embed(q, chart), q)
+            return frame_from_jacobian(
+                point, jac, self.orientation_sign(chart, q.dtype)
+            )
+        return _chart_switch(self, chart, self._frame, q)
 
     def local_geometry(self, q: Coords, chart: ChartIndex = 0) -> Geometry:
         """The `jr.Geometry` (frame, metric, curvature, torsion, ...) at `q` in
@@ -245,7 +259,14 @@ class AbstractSurface(eqx.Module):
         singular points itself (lifts, result codes). `jr.geometry(surface, q,
         chart)` is the checked version."""
         _check_chart(self, chart)
-        return _chart_switch(self, chart, self._geometry, _check_q(q))
+        q = _check_q(q)
+        if _static_chart(chart) is None and self._uses_default("_geometry"):
+            # A traced chart: switch over the jets only and apply the forms once
+            # (half the code under the derivatives that lifts and planners take).
+            val, jac, hess = self.jet(q, chart)
+            sign = self.orientation_sign(chart, q.dtype)
+            return forms_from_jet(val, jac, hess, sign)
+        return _chart_switch(self, chart, self._geometry, q)
 
     def orientation_sign(self, chart: ChartIndex, dtype=None) -> Array:
         signs = [self.orientation(i) for i in range(self.num_charts)]
@@ -905,6 +926,9 @@ class Atlas(AbstractSurface):
 
     def _geometry(self, q, i):
         return self.charts[i]._geometry(q, 0)
+
+    def _uses_default(self, hook):
+        return all(c._uses_default(hook) for c in self.charts)
 
     def inverse(self, point, chart=0):
         return _chart_switch(
