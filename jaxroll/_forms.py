@@ -18,7 +18,29 @@ from ._custom_types import Coords, Point
 from ._misc import inv2, safe_norm
 
 
-class PointFrame(eqx.Module):
+class _AbstractFramed(eqx.Module):
+    """The Gaussian frame's axes of `PointFrame` and `Geometry`, read from the end so
+    that they also hold for batched results (leading axes from `jax.vmap`)."""
+
+    frame: eqx.AbstractVar[Array]
+
+    @property
+    def x(self) -> Array:
+        """`x = f_u / |f_u|` (3,)."""
+        return self.frame[..., :, 0]
+
+    @property
+    def y(self) -> Array:
+        """`y = n x x` (3,)."""
+        return self.frame[..., :, 1]
+
+    @property
+    def normal(self) -> Array:
+        """The outward unit normal `n` (3,)."""
+        return self.frame[..., :, 2]
+
+
+class PointFrame(_AbstractFramed):
     """First-order local data of a surface at a point of one chart: what poses,
     contact solvers and chart changes need (no second derivatives).
 
@@ -36,20 +58,8 @@ class PointFrame(eqx.Module):
     frame: Array
     normal_scale: Array
 
-    @property
-    def x(self) -> Array:
-        return self.frame[..., :, 0]
 
-    @property
-    def y(self) -> Array:
-        return self.frame[..., :, 1]
-
-    @property
-    def normal(self) -> Array:
-        return self.frame[..., :, 2]
-
-
-class Geometry(eqx.Module):
+class Geometry(_AbstractFramed):
     """Local geometry of a surface at a point of one chart (docs/math.md section 1).
 
     Fields (shapes for one point):
@@ -87,18 +97,6 @@ class Geometry(eqx.Module):
         """`tr K / 2`: positive on convex bodies with the outward normal (1/r on a
         sphere). This is minus do Carmo's H computed with the same normal."""
         return 0.5 * (self.curvature[..., 0, 0] + self.curvature[..., 1, 1])
-
-    @property
-    def x(self) -> Array:
-        return self.frame[..., :, 0]
-
-    @property
-    def y(self) -> Array:
-        return self.frame[..., :, 1]
-
-    @property
-    def normal(self) -> Array:
-        return self.frame[..., :, 2]
 
 
 def autodiff_jet(f: Callable, q: Coords) -> tuple[Point, Array, Array]:

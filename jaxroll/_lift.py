@@ -196,30 +196,27 @@ class _Problem(eqx.Module):
         need_c = (e_c < self.margin) if self.surf_c.num_charts > 1 else False
         need = jnp.asarray(need_o | need_c)
 
+        def better(surf, q, d, e, need):
+            """`(q, chart, edge, frame angle, moved)` after moving the point to the
+            chart of `surf` farthest from its edge, when it needs and gains it."""
+            best, qb = surf.best_chart(q, d)
+            eb = surf.edge_distance(qb, best)
+            ok = need & (best != d) & (eb > e)
+            delta = jnp.where(ok, _frame_angle(surf, q, d, qb, best), 0.0)
+            pick = lambda new, old: jnp.where(ok, new, old)
+            return pick(qb, q), pick(best, d), pick(eb, e), delta, ok
+
         def do(z, cf):
             dpsi = jnp.zeros_like(psi)
             qo_n, do_n, dc_n, eo_n, ec_n = q_o, d_o, d_c, e_o, e_c
             sw = jnp.zeros((), bool)
             if self.surf_o.num_charts > 1:
-                best, qb = self.surf_o.best_chart(q_o, d_o)
-                eb = self.surf_o.edge_distance(qb, best)
-                ok = need_o & (best != d_o) & (eb > e_o)
-                delta = _frame_angle(self.surf_o, q_o, d_o, qb, best)
-                dpsi = dpsi + jnp.where(ok, delta, 0.0)
-                qo_n = jnp.where(ok, qb, q_o)
-                do_n = jnp.where(ok, best, d_o)
-                eo_n = jnp.where(ok, eb, e_o)
-                sw = sw | ok
+                qo_n, do_n, eo_n, delta, ok = better(self.surf_o, q_o, d_o, e_o, need_o)
+                dpsi, sw = dpsi + delta, sw | ok
             if self.surf_c.num_charts > 1:
                 q_c = self.curve_coords(t, d_c)
-                best, qb = self.surf_c.best_chart(q_c, d_c)
-                eb = self.surf_c.edge_distance(qb, best)
-                ok = need_c & (best != d_c) & (eb > e_c)
-                delta = _frame_angle(self.surf_c, q_c, d_c, qb, best)
-                dpsi = dpsi + jnp.where(ok, delta, 0.0)
-                dc_n = jnp.where(ok, best, d_c)
-                ec_n = jnp.where(ok, eb, e_c)
-                sw = sw | ok
+                _, dc_n, ec_n, delta, ok = better(self.surf_c, q_c, d_c, e_c, need_c)
+                dpsi, sw = dpsi + delta, sw | ok
             z = jnp.concatenate([qo_n, (psi - dpsi)[None], s[None]])
             d = [None, None]
             d[self.ob], d[self.cb] = do_n, dc_n

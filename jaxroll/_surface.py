@@ -481,24 +481,17 @@ def _sphere_inverse(point, i, a, b, c):
 _SPHERE_DOMAIN = ((-math.pi / 2, -math.pi), (math.pi / 2, math.pi))
 
 
-class Sphere(AbstractSurface):
-    """Sphere of radius `radius` with the paper's two charts (docs/math.md section 1).
+class _AbstractEllipsoidal(AbstractSurface):
+    """An ellipsoid with semi-axes `_axes(dtype) = (a, b, c)` in the paper's two
+    sphere charts (docs/math.md section 1), scaled per axis: chart 0
+    `(a cos u cos v, -b cos u sin v, c sin u)`, chart 1
+    `(-a cos u cos v, b sin u, c cos u sin v)`, both on `-pi/2 < u < pi/2`,
+    `-pi < v < pi`; chart 1's `f_u x f_v` points inward, so its normal is flipped
+    outward. Explicit jets and closed-form inverses."""
 
-    Chart 0: `f(u, v) = (r cos u cos v, -r cos u sin v, r sin u)`.
-    Chart 1: `f-bar(u, v) = (-r cos u cos v, r sin u, r cos u sin v)`.
-    Both on `-pi/2 < u < pi/2`, `-pi < v < pi`. In chart 1 `f_u x f_v` points into
-    the ball, so its Gaussian normal is `-(f_u x f_v)/|f_u x f_v|` (outward), which
-    makes its metric `M = [[r, 0], [0, -r cos u]]`.
-    """
-
-    radius: Array
-
-    def __init__(self, radius: ArrayLike = 1.0):
-        self.radius = _positive_param("radius", radius, "Sphere")
-
-    @property
-    def sphere_radius(self) -> Array:
-        return self.radius
+    @abc.abstractmethod
+    def _axes(self, dtype) -> tuple[Array, Array, Array]:
+        """The semi-axes `(a, b, c)` in `dtype`."""
 
     @property
     def strictly_convex(self) -> bool:
@@ -515,12 +508,41 @@ class Sphere(AbstractSurface):
         return 1 if i == 0 else -1
 
     def _embed(self, q, i):
-        r = self.radius.astype(q.dtype)
-        return _sphere_chart(q, i, r, r, r)
+        return _sphere_chart(q, i, *self._axes(q.dtype))
 
     def _jet(self, q, i):
-        r = self.radius.astype(q.dtype)
-        return _sphere_jet(q, i, r, r, r)
+        return _sphere_jet(q, i, *self._axes(q.dtype))
+
+    def inverse(self, point, chart=0):
+        point = _check_point(point)
+        axes = self._axes(point.dtype)
+        return _chart_switch(
+            self, chart, lambda x, i: _sphere_inverse(x, i, *axes), point
+        )
+
+
+class Sphere(_AbstractEllipsoidal):
+    """Sphere of radius `radius` with the paper's two charts (docs/math.md section 1).
+
+    Chart 0: `f(u, v) = (r cos u cos v, -r cos u sin v, r sin u)`.
+    Chart 1: `f-bar(u, v) = (-r cos u cos v, r sin u, r cos u sin v)`.
+    Both on `-pi/2 < u < pi/2`, `-pi < v < pi`. In chart 1 `f_u x f_v` points into
+    the ball, so its Gaussian normal is `-(f_u x f_v)/|f_u x f_v|` (outward), which
+    makes its metric `M = [[r, 0], [0, -r cos u]]`. Frames and forms in closed form.
+    """
+
+    radius: Array
+
+    def __init__(self, radius: ArrayLike = 1.0):
+        self.radius = _positive_param("radius", radius, "Sphere")
+
+    @property
+    def sphere_radius(self) -> Array:
+        return self.radius
+
+    def _axes(self, dtype):
+        r = self.radius.astype(dtype)
+        return r, r, r
 
     def _frame(self, q, i):
         return _sphere_frame(q, i, self.radius.astype(q.dtype))
@@ -528,15 +550,8 @@ class Sphere(AbstractSurface):
     def _geometry(self, q, i):
         return _sphere_geometry(q, i, self.radius.astype(q.dtype))
 
-    def inverse(self, point, chart=0):
-        point = _check_point(point)
-        r = self.radius.astype(point.dtype)
-        return _chart_switch(
-            self, chart, lambda x, i: _sphere_inverse(x, i, r, r, r), point
-        )
 
-
-class Ellipsoid(AbstractSurface):
+class Ellipsoid(_AbstractEllipsoidal):
     """Ellipsoid `x^2/a^2 + y^2/b^2 + z^2/c^2 = 1` with two charts built like the
     sphere's: chart 0 `(a cos u cos v, -b cos u sin v, c sin u)`, chart 1
     `(-a cos u cos v, b sin u, c cos u sin v)` (normal flipped to point outward).
@@ -552,35 +567,8 @@ class Ellipsoid(AbstractSurface):
             for name, val in (("a", a), ("b", b), ("c", c))
         )
 
-    @property
-    def strictly_convex(self) -> bool:
-        return True
-
-    @property
-    def num_charts(self) -> int:
-        return 2
-
-    def domain(self, i):
-        return _SPHERE_DOMAIN
-
-    def orientation(self, i):
-        return 1 if i == 0 else -1
-
     def _axes(self, dtype):
         return self.a.astype(dtype), self.b.astype(dtype), self.c.astype(dtype)
-
-    def _embed(self, q, i):
-        return _sphere_chart(q, i, *self._axes(q.dtype))
-
-    def _jet(self, q, i):
-        return _sphere_jet(q, i, *self._axes(q.dtype))
-
-    def inverse(self, point, chart=0):
-        point = _check_point(point)
-        axes = self._axes(point.dtype)
-        return _chart_switch(
-            self, chart, lambda x, i: _sphere_inverse(x, i, *axes), point
-        )
 
 
 class Plane(AbstractSurface):

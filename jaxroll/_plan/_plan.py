@@ -135,6 +135,30 @@ def _lifted_plan(pair, p0, pf, vertices, layout, length, options, meter=None) ->
     return _finish(pair, p0, pf, traj, segments, length, tol)
 
 
+def _searched_plan(
+    pair, p0, pf, make, free, layout, options, meter, rounds, n_iter
+) -> Plan:
+    """`search_rounds` over the candidates `make(k)` (free vertices `free`), then the
+    best polyline's plan; `meter` counts the rounds and the final lift."""
+    rtol, atol, tol, _, max_steps = options
+    with Progress(meter, total=rounds + 1) as bar:
+        v, _ = search_rounds(
+            pair,
+            p0,
+            pf,
+            make,
+            free,
+            rounds=rounds,
+            n_iter=n_iter,
+            rtol=rtol,
+            atol=atol,
+            max_steps=max_steps,
+            tol=tol,
+            bar=bar,
+        )
+        return _polyline_plan(pair, p0, pf, v, layout, options)
+
+
 @eqx.filter_jit
 def _polyline_plan(pair, p0, pf, vertices, layout, options) -> Plan:
     """`_lifted_plan` compiled; `layout` and `options` are static."""
@@ -373,7 +397,6 @@ class ConvexPlanePlanner(AbstractPlanner):
             )
         p0, pf = _validate(pair, p0, "p0"), _validate(pair, pf, "pf")
         options = self._options(p0.coords.dtype)
-        rtol, atol, tol, _, max_steps = options
         dtype = p0.coords.dtype
         r_mid = float(middle_radius(pair, p0, pf))
         rng = np.random.default_rng(self.seed)
@@ -393,23 +416,9 @@ class ConvexPlanePlanner(AbstractPlanner):
             )
 
         n = sum(k for _, k in LAYOUT) - len(LAYOUT) + 1
-        with Progress(meter, total=6) as bar:  # 5 rounds at most, the final lift
-            v, _ = search_rounds(
-                pair,
-                p0,
-                pf,
-                make,
-                range(2, n - 1),
-                rounds=5,
-                n_iter=40,
-                rtol=rtol,
-                atol=atol,
-                max_steps=max_steps,
-                tol=tol,
-                bar=bar,
-            )
-            out = _polyline_plan(pair, p0, pf, v, LAYOUT, options)
-        return out
+        return _searched_plan(
+            pair, p0, pf, make, range(2, n - 1), LAYOUT, options, meter, 5, 40
+        )
 
 
 class ShootingPlanner(AbstractPlanner):
@@ -456,7 +465,6 @@ class ShootingPlanner(AbstractPlanner):
                 detail=f"({report})",
             )
         options = self._options(p0.coords.dtype)
-        rtol, atol, tol, _, max_steps = options
         dtype = p0.coords.dtype
         chart2 = int(p0.chart2)
         a = p0.u2
@@ -481,23 +489,10 @@ class ShootingPlanner(AbstractPlanner):
             cands = jnp.clip(straight[None] + noise, lo_a[None, None], hi_a[None, None])
             return cands.at[:, 0].set(a).at[:, -1].set(b)
 
-        with Progress(meter, total=8) as bar:  # 7 rounds at most, the final lift
-            v, _ = search_rounds(
-                pair,
-                p0,
-                pf,
-                make,
-                range(1, k + 1),
-                rounds=7,
-                n_iter=60,
-                rtol=rtol,
-                atol=atol,
-                max_steps=max_steps,
-                tol=tol,
-                bar=bar,
-            )
-            out = _polyline_plan(pair, p0, pf, v, (("shooting", k + 2),), options)
-        return out
+        layout = (("shooting", k + 2),)
+        return _searched_plan(
+            pair, p0, pf, make, range(1, k + 1), layout, options, meter, 7, 60
+        )
 
 
 @eqx.filter_jit
