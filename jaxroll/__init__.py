@@ -51,6 +51,7 @@ from ._rank import (
 )
 from ._reach import Reachability as Reachability, reachability as reachability
 from ._results import (
+    JaxrollError as JaxrollError,
     RESULTS as RESULTS,
     result_from_name as result_from_name,
     result_message as result_message,

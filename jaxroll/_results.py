@@ -210,3 +210,60 @@ def status_result(status: Int[ArrayLike, "..."]) -> RESULTS:
     2 outside a chart, 3 singular chart, 4 singular relative curvature), per element.
     """
     return _item(jnp.asarray(_STATUS_INDEX)[jnp.asarray(status)])
+
+
+class JaxrollError(eqx.EquinoxRuntimeError):
+    """Raised by a jaxroll entry point (with `throw=True`) after its compiled program
+    returned a failure code. Subclasses `equinox.EquinoxRuntimeError`, which is what
+    the same check raises when the entry point is itself inside the user's `jax.jit`
+    or `jax.vmap` (then equinox's in-program check raises it).
+
+    **Attributes:** `result` (the `RESULTS` item(s), concrete), `name` (the first
+    failure's code name), `index` (the first failing batch index as a tuple, `()` for
+    an unbatched call), `count` (how many elements failed).
+    """
+
+    def __init__(self, message: str, result=None, name="", index=(), count=0):
+        super().__init__(message)
+        self.result = result
+        self.name = name
+        self.index = index
+        self.count = count
+
+
+def raise_if_failed(x, result: RESULTS, prefix: str = "", throw: bool = True):
+    """The third error tier for compiled entry points: check `result` (one code or a
+    batch of codes) *after* the program returned, and raise `jr.JaxrollError` naming
+    the code's message and, for a batch, the first failing index and the number of
+    failures. Returns `x` unchanged when everything succeeded or `throw=False`.
+
+    Checks inside the program would be host callbacks, which JAX's persistent
+    compilation cache refuses; checking here keeps every program cacheable. When
+    `result` is traced (the entry point is inside the user's `jit`/`vmap`), this falls
+    back to the in-program check `error_if` (use the returned value).
+    """
+    if not throw:
+        return x
+    index = _index(result)
+    if isinstance(index, jax.core.Tracer):
+        return error_if(x, result != RESULTS.successful, result, prefix)
+    codes = np.asarray(index)
+    failed = codes != 0
+    if not failed.any():
+        return x
+    first = tuple(int(i) for i in np.argwhere(failed)[0]) if codes.ndim else ()
+    code = int(codes[first]) if codes.ndim else int(codes)
+    where = ""
+    if codes.ndim:
+        where = (
+            f" (batch element {first[0] if len(first) == 1 else first}; "
+            f"{int(failed.sum())} of {codes.size} failed, see `.result` with "
+            "throw=False)"
+        )
+    raise JaxrollError(
+        prefix + _MESSAGES[code] + where,
+        result=_item(codes),
+        name=NAMES[code],
+        index=first,
+        count=int(failed.sum()),
+    )
