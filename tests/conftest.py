@@ -7,6 +7,9 @@ tests that way too); tests that need float64 tolerances read `FLOAT64`.
 diffrax's suite does), so every annotated shape and dtype in jaxroll is checked at
 each call: a wrong shape fails loudly. The hook must be installed before jaxroll is
 first imported, hence here and not in a fixture.
+
+`JAXROLL_TEST_CACHE=DIR` turns on JAX's persistent compilation cache in DIR (CI shares
+one across its pytest invocations).
 """
 
 import os
@@ -32,6 +35,22 @@ import pytest  # noqa: E402
 FLOAT64 = os.environ.get("JAXROLL_TEST_FLOAT32", "0") != "1"
 jax.config.update("jax_enable_x64", FLOAT64)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# `JAXROLL_TEST_CACHE=DIR`: JAX's persistent compilation cache in DIR, every program
+# written (no minimum compile time or size), so the pytest invocations of one CI run
+# (plain, slow, float32, typecheck) and the tests within one run that rebuild an
+# identical program share the XLA compiles. Tracing is not cached.
+CACHE = os.environ.get("JAXROLL_TEST_CACHE")
+if CACHE:
+    os.makedirs(CACHE, exist_ok=True)
+    try:
+        from jaxroll import enable_compilation_cache
+    except ImportError:  # a checkout before jr.enable_compilation_cache
+        jax.config.update("jax_compilation_cache_dir", CACHE)
+    else:
+        enable_compilation_cache(CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 from hypothesis import settings  # noqa: E402
 
