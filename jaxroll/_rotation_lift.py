@@ -1,0 +1,474 @@
+"""Lifts of a sphere rolling on a plane or on a sphere, on SO(3) (the rotation route).
+
+When obj1 is a round sphere of radius `r1` centred at its body origin
+(`obj1.sphere_radius`) and obj2 is the plane `z = 0` (`obj2.flat`) or a round sphere
+of radius `r2` (`obj2.sphere_radius`), the rolling equations (docs/math.md section 5)
+are linear on SO(3). With `p2` the contact point and `n2` obj2's outward normal there
+(obj2's frame), no slip and no spin give obj1's angular velocity relative to obj2,
+
+    w = k n2 x p2',    k = 1/r1 + 1/r2   (1/r2 = 0 on the plane),
+
+and the pose `(R12, o12)` of `pair.pose` follows from `R12' = [w]x R12`,
+`o12 = p2 + r1 n2`. For a curve on obj1 (`p1(t)` in obj1's frame) the contact
+velocity is `p2' = R12 p1'` and `w = R12 w_b` with the body rate
+`w_b = -(k / r1) p1 x p1'` known from the curve alone. Two routes:
+
+- `jr.curves.Polyline` on a flat obj2: every segment is a rotation about a fixed
+  axis (`e_z x d`, angle `k |d|`), so the lift is a product of rotations, exact.
+- any other curve (a `jr.curves` curve or a user function `t -> q(t)`): the unit
+  quaternion of `R12` is integrated with diffrax along the curve's point in R^3
+  (`curve.point`, its velocity by `jax.jvp`), so no chart coordinates enter: no
+  `tan u`, no poles, no chart switches (a `jr.curves.Geodesic` may cross a pole).
+
+Both return the `jr.Trajectory` of the general lift (`jaxroll._lift`): the contact
+points in chart coordinates are recovered from the pose (`surface.inverse`), each
+body's chart chosen along the saved rows by the general lift's rule (keep the chart
+until the point is within `chart_margin` of its edge, then move to `best_chart`), and
+`psi` from the contact frames (`pair.contact_frames`) as `pair.config_from_pose`
+defines it. `psi` is continued across saved rows (each row within pi of the one
+before), so with only end points saved (`n_save=2`) its value is known modulo 2 pi.
+"""
+
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array
+
+from . import _so3 as so3
+from ._contact import Config, ContactPair
+from ._curves import AbstractCurve, Polyline, _segment, as_curve
+from ._custom_types import ChartIndex
+from ._geometry import singular_tolerance
+from ._misc import safe_norm, wrap_angle
+from ._results import RESULTS
+from ._types import Trajectory
+
+__all__ = ["rotation_lift", "rotation_route_reason"]
+
+
+def rotation_route_reason(pair: ContactPair) -> str | None:
+    """Why `pair` has no rotation route (a message), or None when it has one: obj1
+    must be a round sphere about its body origin (`sphere_radius`) and obj2 the
+    plane (`flat`) or such a sphere. Decided from the surfaces' static capabilities,
+    so a user surface declaring them gets the route too."""
+    if pair.is_disk:
+        return "obj1 is a jr.Disk (a curve body, not a sphere)"
+    if pair.obj1.sphere_radius is None:
+        return (
+            f"obj1 ({type(pair.obj1).__name__}) is not a round sphere "
+            "(its `sphere_radius` capability is None)"
+        )
+    if not pair.obj2.flat and pair.obj2.sphere_radius is None:
+        return (
+            f"obj2 ({type(pair.obj2).__name__}) is neither flat nor a round sphere "
+            "(`flat` is False and `sphere_radius` is None)"
+        )
+    return None
+
+
+# ------------------------------------------------------------------ kinematics
+
+
+class _Rolling(eqx.Module):
+    """The kinematics of a ball (obj1) on a plane or ball (obj2) along `curve`, which
+    lies on body `cb` (0: obj1, 1: obj2) and is given in that body's chart `c0`."""
+
+    pair: ContactPair
+    curve: AbstractCurve
+    c0: ChartIndex
+    cb: int = eqx.field(static=True)
+
+    @property
+    def flat(self) -> bool:
+        return self.pair.obj2.flat
+
+    def r1(self, dtype) -> Array:
+        return self.pair.obj1.sphere_radius.astype(dtype)
+
+    def k(self, dtype) -> Array:
+        """`1/r1 + 1/r2` (`1/r2 = 0` on the plane): the relative curvature."""
+        k = 1.0 / self.r1(dtype)
+        if not self.flat:
+            k = k + 1.0 / self.pair.obj2.sphere_radius.astype(dtype)
+        return k
+
+    def normal2(self, p2: Array) -> Array:
+        """obj2's outward unit normal at its point `p2` (obj2's frame)."""
+        if self.flat:
+            return jnp.zeros_like(p2).at[2].set(1.0)
+        return p2 / self.pair.obj2.sphere_radius.astype(p2.dtype)
+
+    def point(self, t: Array) -> Array:
+        """The curve's point in R^3, in the frame of the body it lies on."""
+        surf = (self.pair.obj1, self.pair.obj2)[self.cb]
+        return self.curve.point(surf, self.c0, t)
+
+    def point_velocity(self, t: Array) -> tuple[Array, Array]:
+        return jax.jvp(self.point, (t,), (jnp.ones_like(t),))
+
+    def body_rate(self, p1: Array, dp1: Array) -> Array:
+        """`w_b = R12^T w` for a curve on obj1: `-(k / r1) p1 x p1'` (obj1's frame)."""
+        return -(self.k(p1.dtype) / self.r1(p1.dtype)) * jnp.cross(p1, dp1)
+
+    def vector_field(self, t, y, args):
+        """The quaternion ODE: `q' = w q / 2` (space rate, curve on obj2) or
+        `q' = q w_b / 2` (body rate, curve on obj1); on a flat obj2 with the curve on
+        obj1 also the plane point, `p2' = R12 p1'`; last the rolled length."""
+        q = jnp.stack(y[:4])
+        p, dp = self.point_velocity(t)
+        zero = jnp.zeros_like(t)
+        if self.cb == 1:
+            w = self.k(p.dtype) * jnp.cross(self.normal2(p), dp)
+            dq = 0.5 * so3.mul(jnp.concatenate([zero[None], w]), q)
+            rest = ()
+        else:
+            wb = self.body_rate(p, dp)
+            dq = 0.5 * so3.mul(q, jnp.concatenate([zero[None], wb]))
+            rest = ()
+            if self.flat:
+                dp2 = so3.rotate(q / jnp.sqrt(jnp.sum(q * q)), dp)
+                rest = (dp2[0], dp2[1])
+        return (dq[0], dq[1], dq[2], dq[3], *rest, safe_norm(dp))
+
+    def row(self, t, y) -> tuple[Array, Array, Array, Array, Array]:
+        """`(quaternion, p1, p2, w_b, s)` at `t` from the ODE state `y` (a tuple)."""
+        q = jnp.stack(y[:4])
+        q = q / jnp.sqrt(jnp.sum(q * q))
+        p, dp = self.point_velocity(t)
+        if self.cb == 1:
+            w = self.k(p.dtype) * jnp.cross(self.normal2(p), dp)
+            return q, None, p, so3.rotate(so3.conj(q), w), y[-1]
+        wb = self.body_rate(p, dp)
+        if self.flat:
+            p2 = jnp.stack([y[4], y[5], jnp.zeros_like(y[4])])
+        else:
+            ratio = self.pair.obj2.sphere_radius.astype(p.dtype) / self.r1(p.dtype)
+            p2 = -ratio * so3.rotate(q, p)
+        return q, p, p2, wb, y[-1]
+
+
+def _polygon_rows(rolling: _Rolling, q0: Array, ts: Array):
+    """The exact lift of a `Polyline` on a flat obj2 at the times `ts` (N,): segment
+    `j` (plane displacement `d_j` over `[knot_j, knot_j+1]`) is the rotation
+    `exp(k e_z x d_j)`; rows `(quaternion, None, p2, w_b, s)` as `_Rolling.row`."""
+    curve: Polyline = rolling.curve
+    dtype = q0.dtype
+    v = curve.vertices.astype(dtype)
+    d = jnp.diff(v, axis=0)  # (V-1, 2)
+    k = rolling.k(dtype)
+    axes = k * jnp.stack([-d[:, 1], d[:, 0], jnp.zeros_like(d[:, 0])], axis=1)
+    seg_len = safe_norm(d)
+
+    def step(carry, x):
+        q, s = carry
+        a, ell = x
+        q1 = so3.mul(so3.exp(a), q)
+        return (q1, s + ell), (q, s)
+
+    _, (q_start, s_start) = jax.lax.scan(
+        step, (q0, jnp.zeros((), dtype)), (axes, seg_len)
+    )
+    durations = jnp.diff(jnp.asarray(curve.knots, dtype))
+
+    def one(t):
+        j, frac = _segment(curve.knots, t)
+        q = so3.mul(so3.exp(frac * axes[j]), q_start[j])
+        q = q / jnp.sqrt(jnp.sum(q * q))
+        p2 = jnp.concatenate([v[j] + frac * d[j], jnp.zeros((1,), dtype)])
+        w = axes[j] / durations[j]
+        return q, None, p2, so3.rotate(so3.conj(q), w), s_start[j] + frac * seg_len[j]
+
+    return jax.vmap(one)(ts)
+
+
+# ---------------------------------------------------------------- trajectories
+
+
+def _point_status(surface, q, chart) -> Array:
+    """0 ok, 2 outside the chart's domain, 3 singular chart (as `pair.status`)."""
+    scale = surface.frame(q, chart).normal_scale
+    singular = ~(scale > singular_tolerance(q.dtype))
+    inside = surface.edge_distance(q, chart) > 0
+    return jnp.where(~inside, 2, jnp.where(singular, 3, 0)).astype(jnp.int32)
+
+
+def _keep_or_move(surface, point, chart, margin):
+    """Chart coordinates of `point` (3,) in `chart`, or in the surface's best chart
+    when the point is within `margin` of `chart`'s edge and that chart is better
+    (the general lift's chart rule, `jaxroll._lift._Problem.switch`)."""
+    if surface.num_charts == 1:
+        return surface.inverse(point, 0), jnp.zeros((), jnp.int32)
+    q = surface.inverse(point, chart)
+    e = surface.edge_distance(q, chart)
+    best, qb = surface.best_chart(q, chart)
+    ok = (e < margin) & (best != chart) & (surface.edge_distance(qb, best) > e)
+    return jnp.where(ok, qb, q), jnp.where(ok, best, chart).astype(jnp.int32)
+
+
+def _trajectory_rows(rolling: _Rolling, p0: Config, rows, margin: float):
+    """Saved rows `(quaternion, p1, p2, w_b, s)` (leading axis N) -> states, charts,
+    poses, omega, length (the general lift's outputs), charts and `psi` continued
+    along the rows from `p0`'s."""
+    pair = rolling.pair
+    qs, p1s, p2s, wbs, ss = rows
+    dtype = qs.dtype
+    r1 = rolling.r1(dtype)
+    Rs = jax.vmap(so3.to_matrix)(qs)
+    n2s = jax.vmap(rolling.normal2)(p2s)
+    o12s = p2s + r1 * n2s
+    if p1s is None:
+        p1s = -r1 * jnp.einsum("nji,nj->ni", Rs, n2s)
+
+    def body(carry, x):
+        c1, c2, psi_prev = carry
+        R, p1, p2, wb = x
+        q1, c1 = _keep_or_move(pair.obj1, p1, c1, margin)
+        q2, c2 = _keep_or_move(pair.obj2, p2, c2, margin)
+        charts = jnp.stack([c1, c2])
+        F1, _, F2, _ = pair.contact_frames(
+            Config(jnp.concatenate([q1, q2, jnp.zeros((1,), dtype)]), charts)
+        )
+        # [x2 y2 n2] = R12 [x1 y1 n1] Q(psi), as in `pair.config_from_pose`.
+        Qm = (R @ F1).T @ F2
+        psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
+        psi = psi_prev + wrap_angle(psi - psi_prev)
+        omega = F1[:, :2].T @ wb
+        state = jnp.concatenate([q1, q2, psi[None]])
+        return (c1, c2, psi), (state, charts, omega)
+
+    c1, c2 = (jnp.asarray(c, jnp.int32) for c in (p0.chart1, p0.chart2))
+    carry = (c1, c2, p0.psi)
+    _, (states, charts, omega) = jax.lax.scan(body, carry, (Rs, p1s, p2s, wbs))
+    bottom = jnp.broadcast_to(
+        jnp.asarray([0.0, 0.0, 0.0, 1.0], dtype), (Rs.shape[0], 1, 4)
+    )
+    poses = jnp.concatenate(
+        [jnp.concatenate([Rs, o12s[:, :, None]], axis=2), bottom], axis=1
+    )
+    return states, charts, poses, omega, ss
+
+
+def _state_norm(y) -> Array:
+    return optx.rms_norm(y)
+
+
+def _all_finite(tree) -> Array:
+    leaves = [x for x in jax.tree_util.tree_leaves(tree) if eqx.is_inexact_array(x)]
+    if not leaves:
+        return jnp.asarray(True)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+@eqx.filter_jit
+def _rotation_program(
+    pair: ContactPair,
+    p0: Config,
+    curve: AbstractCurve,
+    ts: Array,
+    cb: int,
+    ends_only: bool,
+    options: dict[str, Any],
+) -> Trajectory:
+    """The whole rotation-route lift, one compiled program (`rotation_lift`)."""
+    dtype = p0.coords.dtype
+    finite = _all_finite((p0.coords, curve, pair))
+    stand_in = lambda tree: jax.tree_util.tree_map(
+        lambda x: (
+            jnp.where(finite, x, jnp.ones_like(x)) if eqx.is_inexact_array(x) else x
+        ),
+        tree,
+    )
+    p0 = Config(stand_in(p0.coords), p0.charts)
+    curve, pair = stand_in(curve), stand_in(pair)
+    rolling = _Rolling(pair, curve, (p0.chart1, p0.chart2)[cb], cb)
+    t0, t1 = jnp.zeros((), dtype), jnp.ones((), dtype)
+
+    # The curve must start at p0's contact point on its body.
+    surf_c = (pair.obj1, pair.obj2)[cb]
+    x_curve = rolling.point(t0)
+    x_p0 = surf_c.embed((p0.u1, p0.u2)[cb], rolling.c0)
+    mismatch = ~(
+        safe_norm(x_curve - x_p0) <= options["curve_tol"] * (1.0 + safe_norm(x_p0))
+    )
+
+    g0 = pair.pose(p0, check=False)
+    q0 = so3.from_matrix(g0[:3, :3])
+    ts_all = jnp.concatenate([ts, t1[None]])
+    polygon = isinstance(curve, Polyline) and cb == 1 and pair.obj2.flat
+    if polygon:
+        rows = _polygon_rows(rolling, q0, ts_all)
+        num_steps = jnp.zeros((), jnp.int32)
+        res = RESULTS.successful
+    else:
+        y0 = [q0[0], q0[1], q0[2], q0[3]]
+        if cb == 0 and pair.obj2.flat:
+            y0 += [g0[0, 3], g0[1, 3]]  # obj2's contact point, (p2 = o12 - r1 e_z)
+        y0 = tuple(y0) + (jnp.zeros((), dtype),)
+        solver = options["solver"]
+        if solver is None:
+            solver = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
+        controller = options["stepsize_controller"]
+        if controller is None:
+            controller = diffrax.PIDController(
+                rtol=options["rtol"], atol=options["atol"], norm=_state_norm
+            )
+        adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
+        jump_ts = curve.jump_ts
+        if jump_ts is not None and adaptive:
+            controller = diffrax.ClipStepSizeController(
+                controller, jump_ts=jnp.asarray(jump_ts, dtype)
+            )
+        dt0 = options["dt0"]
+        if ends_only:
+            saveat = diffrax.SaveAt(t0=True, t1=True)
+        else:
+            saveat = diffrax.SaveAt(ts=ts, t1=True)
+        adjoint = options["adjoint"]
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(rolling.vector_field),
+            solver,
+            t0=t0,
+            t1=t1,
+            dt0=dt0 if dt0 is not None or not adaptive else 1.0 / 64,
+            y0=y0,
+            saveat=saveat,
+            stepsize_controller=controller,
+            max_steps=options["max_steps"],
+            adjoint=diffrax.RecursiveCheckpointAdjoint()
+            if adjoint is None
+            else adjoint,
+            progress_meter=options["progress_meter"],
+            throw=False,
+        )
+        ys = sol.ys
+        if ends_only:
+            rows_idx = np.concatenate(
+                [(np.asarray(options["ts_concrete"]) == 1.0).astype(np.int64), [1]]
+            )
+            ys = tuple(x[rows_idx] for x in ys)
+        finite_ys = jnp.all(jnp.isfinite(jnp.stack(ys, axis=-1)), axis=-1)
+        ys = tuple(jnp.where(finite_ys, x, 0.0) for x in ys)
+        rows = jax.vmap(rolling.row)(ts_all, ys)
+        num_steps = sol.stats["num_steps"]
+        res = RESULTS.promote(sol.result)
+        res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
+
+    states, charts, poses, omega, length = _trajectory_rows(
+        rolling, p0, rows, options["chart_margin"]
+    )
+    if not polygon:
+        bad = lambda x: jnp.where(
+            finite_ys.reshape(finite_ys.shape + (1,) * (x.ndim - 1)), x, jnp.inf
+        )
+        states, poses, omega, length = (bad(x) for x in (states, poses, omega, length))
+    fstate, fcharts, flength = states[-1], charts[-1], length[-1]
+    states, charts, poses, omega, length = (
+        x[:-1] for x in (states, charts, poses, omega, length)
+    )
+
+    # Result codes, in the general lift's order (each `where` overrides the above).
+    nonfinite_out = ~(
+        jnp.all(jnp.isfinite(states))
+        & jnp.all(jnp.isfinite(poses))
+        & jnp.all(jnp.isfinite(omega))
+        & jnp.all(jnp.isfinite(fstate))
+    )
+    res = RESULTS.where(
+        (res == RESULTS.successful) & nonfinite_out, RESULTS.chart_singular, res
+    )
+    # The start in the charts the rows start from (p0's, or better ones near an edge).
+    c_start = [
+        _keep_or_move(surf, surf.embed(q, c), c, options["chart_margin"])
+        for surf, q, c in ((pair.obj1, p0.u1, p0.chart1), (pair.obj2, p0.u2, p0.chart2))
+    ]
+    start_status = jnp.maximum(
+        _point_status(pair.obj1, *c_start[0]), _point_status(pair.obj2, *c_start[1])
+    )
+    res = RESULTS.where(start_status == 3, RESULTS.chart_singular, res)
+    outside_p0 = (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
+        pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
+    )
+    res = RESULTS.where((start_status == 2) | outside_p0, RESULTS.outside_domain, res)
+    res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
+
+    nan = lambda x: jnp.where(finite, x, jnp.nan)
+    return Trajectory(
+        ts=ts,
+        states=nan(states),
+        charts=charts,
+        poses=nan(poses),
+        omega=nan(omega),
+        length=nan(length),
+        final_state=nan(fstate),
+        final_charts=fcharts,
+        final_length=nan(flength),
+        result=res,
+        num_steps=jnp.asarray(num_steps, jnp.int32),
+    )
+
+
+def rotation_lift(
+    pair: ContactPair,
+    p0: Config,
+    curve: AbstractCurve,
+    on: str = "obj2",
+    *,
+    ts: Any,
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float = 1e-9,
+    atol: float = 1e-9,
+    dt0: float | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    max_steps: int = 4096,
+    chart_margin: float = 0.5,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    curve_tol: float = 1e-8,
+    progress_meter: Any = None,
+) -> Trajectory:
+    """The rotation route of `jr.lift` (`route="rotation"`): the same arguments and
+    the same `jr.Trajectory`, for a pair that `rotation_route_reason` accepts. `p0`
+    is a `jr.Config`, `curve` a `jr.curves` curve, `ts` the save times (1-d; a
+    concrete NumPy array, or traced), the options already checked by `jr.lift`.
+    Returns the trajectory with its result code (raising is the caller's).
+
+    A `jr.curves.Polyline` on a flat obj2 is lifted in closed form (`num_steps` 0);
+    any other curve by integrating the orientation quaternion with diffrax (default
+    `Dopri8` in float64, `Tsit5` in float32, `PIDController(rtol, atol)`, the
+    curve's `jump_ts` as clipped steps)."""
+    reason = rotation_route_reason(pair)
+    if reason is not None:
+        raise ValueError(
+            f"lift: route='rotation' needs a sphere on a plane or a sphere; {reason}."
+        )
+    cb = 0 if on == "obj1" else 1
+    curve = as_curve(curve)
+    dtype = p0.coords.dtype
+    if isinstance(ts, jax.core.Tracer):
+        ts_concrete = None
+        ts = ts.astype(dtype)
+    else:
+        ts_concrete = tuple(float(x) for x in np.asarray(ts, np.float64).reshape(-1))
+        ts = jnp.asarray(ts_concrete, dtype)
+    ends_only = ts_concrete is not None and all(x in (0.0, 1.0) for x in ts_concrete)
+    options = dict(
+        solver=solver,
+        rtol=rtol,
+        atol=atol,
+        dt0=dt0,
+        stepsize_controller=stepsize_controller,
+        max_steps=max_steps,
+        chart_margin=float(chart_margin),
+        adjoint=adjoint,
+        curve_tol=curve_tol,
+        progress_meter=diffrax.NoProgressMeter()
+        if progress_meter is None
+        else progress_meter,
+        ts_concrete=ts_concrete if ends_only else None,
+    )
+    return _rotation_program(pair, p0, curve, ts, cb, ends_only, options)
