@@ -394,10 +394,13 @@ def _check_user_curve(curve: AbstractCurve) -> None:
         )
 
 
-def as_curve(curve: Any) -> AbstractCurve:
-    """A `jr.curves.AbstractCurve` as is; a bare callable wrapped in `UserCurve`."""
+def as_curve(curve: Any, check: bool = True) -> AbstractCurve:
+    """A `jr.curves.AbstractCurve` as is; a bare callable wrapped in `UserCurve`.
+    `check=False` skips tracing the curve to check its output shape (a compiled
+    entry point checks it when its program is traced, once per structure)."""
     if isinstance(curve, AbstractCurve):
-        _check_user_curve(curve)
+        if check:
+            _check_user_curve(curve)
         return curve
     if callable(curve):
         return UserCurve(curve)

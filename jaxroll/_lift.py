@@ -30,7 +30,7 @@ import optimistix as optx
 from jaxtyping import Array
 
 from ._contact import Config, ContactPair, as_config
-from ._curves import AbstractCurve, as_curve
+from ._curves import AbstractCurve, _check_user_curve, as_curve
 from ._custom_types import (
     ArrayLikeOrSequence,
     BatchConfigCoords,
@@ -40,7 +40,7 @@ from ._custom_types import (
 from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
-from ._results import RESULTS, result_message
+from ._results import RESULTS, raise_if_failed
 from ._surface import AbstractSurface
 from ._types import Trajectory
 
@@ -277,13 +277,6 @@ class _Problem(eqx.Module):
         return bad(state), charts, bad(pose), bad(omega), bad(s)
 
 
-@eqx.filter_jit
-def _saved_rows(problem: _Problem, ts: Array, ys: Array):
-    """`problem.outputs` at every saved time, as one compiled program: called
-    eagerly, the geometry of each row would otherwise run (and compile) op by op."""
-    return jax.vmap(problem.outputs)(ts, ys)
-
-
 class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """Wraps a diffrax solver: after each step, moves contact points near a chart edge
     to a better chart (`_Problem.switch`) and resets the wrapped solver's state for
@@ -498,38 +491,102 @@ def lift(
     if on not in ("obj1", "obj2"):
         raise ValueError(f'lift: `on` must be "obj1" or "obj2", got {on!r}.')
     p0 = as_config(p0, 5)
-    curve = as_curve(curve)
+    # The curve's output shape is checked when the program is traced (`_lift_program`),
+    # not here: tracing it on every call would cost more than the compiled lift.
+    curve = as_curve(curve, check=False)
     dtype = p0.coords.dtype
-    cb = 0 if on == "obj1" else 1
     if ts is None:
         if not (isinstance(n_save, (int, np.integer)) and n_save >= 1):
             raise ValueError(f"lift: `n_save` must be a positive int, got {n_save!r}.")
         ts = np.linspace(0.0, 1.0, int(n_save))
     if isinstance(ts, jax.core.Tracer):
-        ts_concrete = None
-        ts = ts.astype(dtype)
+        ends = None
+        if ts.ndim != 1:
+            raise ValueError(f"lift: `ts` must be a 1-d array, got shape {ts.shape}.")
     else:
-        ts_concrete = np.asarray(ts, dtype=np.float64)
-        if ts_concrete.ndim != 1 or ts_concrete.shape[0] < 1:
+        ts = np.asarray(ts, dtype=np.float64)
+        if ts.ndim != 1 or ts.shape[0] < 1:
             raise ValueError(
-                f"lift: `ts` must be a non-empty 1-d array, got {ts_concrete.shape}."
+                f"lift: `ts` must be a non-empty 1-d array, got {ts.shape}."
             )
-        if not np.all((ts_concrete >= 0) & (ts_concrete <= 1)) or np.any(
-            np.diff(ts_concrete) < 0
-        ):
+        if not np.all((ts >= 0) & (ts <= 1)) or np.any(np.diff(ts) < 0):
             raise ValueError(
                 "lift: `ts` must be increasing and lie in [0, 1] (no NaN), got "
-                f"{ts_concrete.tolist()}."
+                f"{ts.tolist()}."
             )
-        ts = jnp.asarray(ts_concrete, dtype)
-    if ts.ndim != 1:
-        raise ValueError(f"lift: `ts` must be a 1-d array, got shape {ts.shape}.")
+        # Save times at the ends only need no dense interpolation (much cheaper in a
+        # vmapped solve: the saving loop would run on most steps of the batch).
+        ends = None
+        if np.all((ts == 0.0) | (ts == 1.0)):
+            ends = tuple(int(x) for x in (ts == 1.0))
+        ts = ts.astype(dtype)
     rtol_d, atol_d = _default_tols(dtype)
     rtol = rtol_d if rtol is None else rtol
     atol = atol_d if atol is None else atol
     if curve_tol is None:
         curve_tol = 1e-8 if dtype == jnp.float64 else 1e-4
     _check_options(rtol, atol, curve_tol, chart_margin, max_steps)
+    progress_meter = as_meter(progress_meter, "lift")
+
+    # Dispatch point: a pair with an exact route (e.g. a rotation formulation) is
+    # sent to it here, before the general program; its program must return the same
+    # `Trajectory`, and `raise_if_failed` below applies to it as well.
+    traj = _lift_program(
+        pair,
+        p0,
+        curve,
+        ts,
+        _as_option(rtol, dtype),
+        _as_option(atol, dtype),
+        _as_option(curve_tol, dtype),
+        solver,
+        stepsize_controller,
+        adjoint,
+        progress_meter,
+        cb=0 if on == "obj1" else 1,
+        margin=float(chart_margin),
+        dt0=dt0,
+        max_steps=max_steps,
+        ends=ends,
+    )
+    return raise_if_failed(traj, traj.result, "lift: ", throw)
+
+
+def _as_option(x, dtype):
+    """A numeric option as an array, so that a new value does not retrace the program
+    (a traced value passes through)."""
+    if isinstance(x, jax.core.Tracer) or eqx.is_array(x):
+        return x
+    return np.asarray(x, dtype)
+
+
+@eqx.filter_jit
+def _lift_program(
+    pair: ContactPair,
+    p0: Config,
+    curve: AbstractCurve,
+    ts: Array,
+    rtol,
+    atol,
+    curve_tol,
+    solver,
+    stepsize_controller,
+    adjoint,
+    progress_meter,
+    *,
+    cb: int,
+    margin: float,
+    dt0,
+    max_steps,
+    ends: tuple[int, ...] | None,
+) -> Trajectory:
+    """The whole general lift as one compiled program: start checks, the diffrax
+    solve, the saved rows and the result code (no host callback: `lift` raises
+    after it returns). `ends` (static) are the rows of `t = 1` when every save time
+    is 0 or 1 (then nothing is interpolated), else None."""
+    _check_user_curve(curve)
+    dtype = p0.coords.dtype
+    ts = jnp.asarray(ts, dtype)
 
     # Non-finite inputs: integrate a harmless stand-in (all inexact inputs set to 1),
     # report `nonfinite_input`, and return NaN.
@@ -543,7 +600,7 @@ def lift(
     p0 = Config(stand_in(p0.coords), p0.charts)
     curve, pair = stand_in(curve), stand_in(pair)
 
-    problem = _Problem(pair, curve, p0.charts[cb], cb, float(chart_margin))
+    problem = _Problem(pair, curve, p0.charts[cb], cb, margin)
     t0 = jnp.zeros((), dtype)
     t1 = jnp.ones((), dtype)
 
@@ -593,12 +650,7 @@ def lift(
         controller = diffrax.ClipStepSizeController(
             controller, jump_ts=jnp.asarray(jump_ts, dtype)
         )
-    # Save times at the ends only need no dense interpolation (much cheaper in a
-    # vmapped solve: the saving loop would run on most steps of the batch).
-    ends_only = ts_concrete is not None and bool(
-        np.all((ts_concrete == 0.0) | (ts_concrete == 1.0))
-    )
-    if ends_only:
+    if ends is not None:
         saveat = diffrax.SaveAt(t0=True, t1=True)
     else:
         saveat = diffrax.SaveAt(ts=ts, t1=True)
@@ -614,15 +666,15 @@ def lift(
         stepsize_controller=controller,
         max_steps=max_steps,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        progress_meter=as_meter(progress_meter, "lift"),
+        progress_meter=progress_meter,
         throw=False,
     )
     ys = jnp.stack(sol.ys, axis=-1)
-    if ends_only:
-        rows = np.concatenate([(ts_concrete == 1.0).astype(np.int64), [1]])
-        ys = jax.tree_util.tree_map(lambda x: x[rows], ys)
+    if ends is not None:
+        rows = np.asarray(list(ends) + [1], np.int64)
+        ys = ys[rows]
     ts_all = jnp.concatenate([ts, t1[None]])
-    states, charts, poses, omega, length = _saved_rows(problem, ts_all, ys)
+    states, charts, poses, omega, length = jax.vmap(problem.outputs)(ts_all, ys)
     fstate, fcharts, flength = states[-1], charts[-1], length[-1]
     states, charts, poses, omega, length = (
         x[:-1] for x in (states, charts, poses, omega, length)
@@ -657,7 +709,7 @@ def lift(
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
 
     nan = lambda x: jnp.where(finite, x, jnp.nan)
-    traj = Trajectory(
+    return Trajectory(
         ts=ts,
         states=nan(states),
         charts=charts,
@@ -670,9 +722,6 @@ def lift(
         result=res,
         num_steps=sol.stats["num_steps"],
     )
-    if throw:
-        traj = res.error_if(traj, res != RESULTS.successful)
-    return traj
 
 
 # ------------------------------------------------------------------- batches
@@ -906,13 +955,4 @@ def lift_many(
         B,
         meter,
     )
-    ok = traj.result == RESULTS.successful
-    if throw and not isinstance(ok, jax.core.Tracer):
-        bad = np.flatnonzero(~np.asarray(ok))
-        if bad.size:
-            raise RuntimeError(
-                f"lift_many: {bad.size} of {B} lifts failed (first: index {bad[0]}): "
-                f"{result_message(traj.result)[bad[0]]} Pass throw=False to get "
-                "per-element result codes (jr.result_name(traj.result))."
-            )
-    return traj
+    return raise_if_failed(traj, traj.result, "lift_many: ", throw)

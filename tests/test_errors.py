@@ -898,8 +898,8 @@ def test_lift_many_throw_names_count_and_first_index():
     batch = eqx.filter_vmap(curves.Polyline)(jnp.asarray(verts))
     p0s = jnp.asarray(coords)
     with pytest.raises(
-        RuntimeError,
-        match=r"3 of 256 lifts failed \(first: index 17\): An input .* NaN",
+        jr.JaxrollError,
+        match=r"lift_many: An input .* NaN.*\(batch element 17; 3 of 256 failed",
     ):
         jr.lift_many(BALL_PLANE, p0s, batch)
     traj = jr.lift_many(BALL_PLANE, p0s, batch, throw=False)
