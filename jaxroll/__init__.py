@@ -12,6 +12,7 @@ from ._brackets import (
     lie_bracket as lie_bracket,
     lie_frame as lie_frame,
 )
+from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._checks import (
     PoseCheck as PoseCheck,
     config_error as config_error,
@@ -26,12 +27,17 @@ from ._holonomy import (
     holonomy as holonomy,
     holonomy_report as holonomy_report,
 )
+from ._implicit import (
+    ImplicitSurface as ImplicitSurface,
+    Superquadric as Superquadric,
+)
 from ._lift import (
     lift as lift,
     lift_many as lift_many,
     rechart as rechart,
 )
 from ._plan._design import LoopDesign as LoopDesign, design_loop as design_loop
+from ._plan._disk import DiskPlanePlanner as DiskPlanePlanner
 from ._plan._plan import (
     AbstractPlanner as AbstractPlanner,
     BallPlanePlanner as BallPlanePlanner,
@@ -41,6 +47,12 @@ from ._plan._plan import (
     plan as plan,
     plan_many as plan_many,
 )
+from ._plan._region import (
+    AbstractRegion as AbstractRegion,
+    ChartBox as ChartBox,
+    SurfaceBall as SurfaceBall,
+)
+from ._plan._shorten import shorten as shorten
 from ._progress import Progress as Progress
 from ._rank import (
     ControllabilityReport as ControllabilityReport,
@@ -51,11 +63,17 @@ from ._rank import (
 )
 from ._reach import Reachability as Reachability, reachability as reachability
 from ._results import (
-    JaxrollError as JaxrollError,
     RESULTS as RESULTS,
+    JaxrollError as JaxrollError,
     result_from_name as result_from_name,
     result_message as result_message,
     result_name as result_name,
+)
+from ._roll import (
+    CubicSpline as CubicSpline,
+    PiecewiseConstant as PiecewiseConstant,
+    roll as roll,
+    roll_many as roll_many,
 )
 from ._surface import (
     AbstractSurface as AbstractSurface,

@@ -77,6 +77,12 @@ with warnings.catch_warnings():
             "The target is not on the leaf reachable from the start (the rolling "
             "distribution has rank below dim P). Pick a target on the reachable leaf."
         )
+        region_unreachable = (
+            "The target cannot be reached with the contact point inside the given "
+            "regions (`region1=`/`region2=`) by the planner's search: some sample of "
+            "the best path found leaves a region, or its end misses the target. "
+            "Enlarge the regions, move the target inside them, or raise `steps=`."
+        )
         curve_mismatch = (
             "The curve does not start at p0's contact point on the body it lies on. "
             "Build the curve from p0 (e.g. jr.curves.FourierLoop(start=...)), or pass "
@@ -88,6 +94,30 @@ with warnings.catch_warnings():
             "loop (a closed jr.curves.Polyline repeats its first vertex; "
             "jr.curves.FourierLoop and jr.curves.Circle are closed), or use jr.lift "
             "for an open curve."
+        )
+        not_on_surface = (
+            "A point given in R^3 is not on the implicit surface F = 0 (its "
+            "first-order distance |F| / |grad F| exceeds the tolerance). Pass a point "
+            "of the surface (e.g. surface.embed(q, chart)), or project it first "
+            "(surface.project(point), its radial projection)."
+        )
+        not_in_contact = (
+            "The pose does not put the bodies in contact: no pair of points with "
+            "g f1(q1) = f2(q2) and opposite normals was found (for jr.Disk: the disk "
+            "is not upright on the plane). Pass a pose made by pair.pose, or check "
+            "its rotation and offset."
+        )
+        ts_not_increasing = (
+            "The save times `ts` of the trajectory must be strictly increasing (the "
+            "pose check's finite differences divide by their spacing). Lift with "
+            "distinct save times (`n_save=` or an increasing `ts=`)."
+        )
+        breaks_contact = (
+            "The commanded motion breaks contact: the normal slip v[2] must be 0 "
+            "(the bodies stay in contact), and jr.Disk stays upright, so its tipping "
+            "rate omega[0] must be 0, at every time of jr.roll's span. Command only "
+            "tangential slip (v of shape (2,)) and, for the disk, omega = (0, -drive, "
+            "steer)."
         )
 
 

@@ -14,12 +14,14 @@ import os
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._contact import Config
 from ._curves import Polyline
+from ._misc import safe_norm
 from ._results import RESULTS, result_from_name, result_message, result_name
 
 
@@ -72,7 +74,78 @@ class Trajectory(eqx.Module):
         return Config(self.states[i], self.charts[i])
 
 
-ROLES = ("step 1", "bracket", "holonomy", "shooting", "design")
+ROLES = ("step 1", "bracket", "holonomy", "shooting", "design", "shortened")
+
+
+def length_time_axis(seg_lengths: Array, n_save: int):
+    """The time axis of a plan: time proportional to the rolled length.
+
+    A plan's path is a polyline of `K = len(seg_lengths)` segments; the lift
+    traverses segment `k` for curve time `s` in `[k/K, (k+1)/K]`. The plan's time
+    `t` instead gives each segment the share of `[0, 1]` of its rolled length
+    `seg_lengths[k]`, so no interval of positive length has no motion (a null
+    polygon takes no time) and, on a plane, the speed `|dx/dt|` is the total length
+    on every moving segment.
+
+    **Arguments:** `seg_lengths` (K,) rolled length of each segment (>= 0);
+    `n_save` (static) number of plan samples, equally spaced in `t`.
+
+    **Returns:** `(knots, s, rate)`: `knots` (K + 1,) the plan time of each vertex
+    (the corners; 0 and 1 at the ends), `s` (n_save,) the lift's curve time of each
+    sample (non-decreasing, on a segment of positive length), `rate` (n_save,) the
+    factor `ds/dt` of that segment (multiply per-unit-`s` inputs by it). A path of
+    zero length keeps the lift's own (uniform) axis."""
+    seg = jnp.asarray(seg_lengths)
+    n_seg = seg.shape[0]
+    total = jnp.sum(seg)
+    moving = total > 0
+    share = jnp.where(moving, seg / jnp.where(moving, total, 1.0), 1.0 / n_seg)
+    knots = jnp.concatenate([jnp.zeros((1,), seg.dtype), jnp.cumsum(share)])
+    knots = knots.at[-1].set(1.0)
+    t = jnp.linspace(0.0, 1.0, n_save, dtype=seg.dtype)
+    k = jnp.searchsorted(knots, t, side="right") - 1
+    # Never a segment of zero length: at t = 1 (and after trailing null segments)
+    # the last moving one, at its end.
+    last = jnp.max(jnp.where(share > 0, jnp.arange(n_seg), 0))
+    k = jnp.clip(k, 0, last)
+    width = share[k]
+    safe = jnp.where(width > 0, width, 1.0)
+    local = jnp.clip((t - knots[k]) / safe, 0.0, 1.0)
+    s = (k + local) / n_seg
+    rate = jnp.where(width > 0, 1.0 / (n_seg * safe), 1.0)
+    return knots, s, rate
+
+
+def segment_lengths(surface, vertices: Array, chart) -> Array:
+    """Rolled length (K,) of each segment of the chart polyline `vertices` (K + 1, 2)
+    on `surface` in `chart`: the chart length on a `flat` surface (an isometric
+    chart), else the length in R^3 by 8-point Gauss-Legendre quadrature of
+    `|d f(q(s)) / ds|` (exact to rounding for the plane, ~1e-12 relative for the
+    segments of a plan on a smooth surface)."""
+    v = jnp.asarray(vertices)
+    d = jnp.diff(v, axis=0)
+    if getattr(surface, "flat", False):
+        return safe_norm(d)
+    x, w = np.polynomial.legendre.leggauss(8)
+    x, w = jnp.asarray((x + 1) / 2, v.dtype), jnp.asarray(w / 2, v.dtype)
+
+    def one(a, da):
+        def speed(t):
+            _, dx = jax.jvp(lambda q: surface.embed(q, chart), (a + t * da,), (da,))
+            return safe_norm(dx)
+
+        return jnp.sum(w * jax.vmap(speed)(x))
+
+    return jax.vmap(one)(v[:-1], d)
+
+
+def timed_by_length(traj: Trajectory, s: Array, rate: Array) -> Trajectory:
+    """`traj`, lifted at the curve times `s` of `length_time_axis`, on the plan's
+    time axis: `ts` equally spaced in `[0, 1]`, `omega` per unit of plan time."""
+    n = s.shape[0]
+    ts = jnp.linspace(0.0, 1.0, n, dtype=traj.states.dtype)
+    omega = traj.omega * rate[:, None].astype(traj.omega.dtype)
+    return eqx.tree_at(lambda x: (x.ts, x.omega), traj, (ts, omega))
 
 
 class Segment(eqx.Module):
@@ -107,6 +180,7 @@ class Plan(eqx.Module):
     p0: Any
     pf: Any
     detail: str = eqx.field(static=True, default="")
+    knots: Any = None
 
     @property
     def status(self) -> str | np.ndarray:
@@ -133,10 +207,11 @@ class Plan(eqx.Module):
 
     @property
     def corner_ts(self):
-        """Curve times of the corners of the plan's path (the knots of its polyline),
-        for `jr.pose_check(pair, plan.trajectory, plan.corner_ts)`."""
-        import numpy as np
-
+        """Plan times of the corners of the plan's path (the knots of its polyline,
+        at times proportional to the rolled length, `length_time_axis`), for
+        `jr.pose_check(pair, plan.trajectory, plan.corner_ts)`."""
+        if self.knots is not None:
+            return np.asarray(self.knots)[..., 1:-1]
         n = sum(s.curve.vertices.shape[-2] for s in self.segments)
         n -= max(len(self.segments) - 1, 0)
         return np.linspace(0.0, 1.0, max(n, 2))[1:-1]

@@ -38,7 +38,13 @@ from .._misc import safe_norm
 from .._progress import Progress, as_meter
 from .._reach import reachability
 from .._results import RESULTS, result_message, status_result
-from .._types import Plan, Segment
+from .._types import (
+    Plan,
+    Segment,
+    length_time_axis,
+    segment_lengths,
+    timed_by_length,
+)
 from ._ball_plan import LAYOUT, ball_plan_polylines, split_vertices
 from ._search import equivalent_ball_candidates, middle_radius, search_rounds
 
@@ -118,6 +124,11 @@ def _lifted_plan(pair, p0, pf, vertices, layout, length, options, meter=None) ->
         Segment(role, Polyline(v), "obj2")
         for role, v in split_vertices(vertices, layout)
     )
+    # The plan's time axis: time proportional to the rolled length (no stretch
+    # of time without motion), made here once for every planner.
+    knots, s, rate = length_time_axis(
+        segment_lengths(pair.obj2, vertices, p0.chart2), n_save
+    )
     traj = lift(
         pair,
         p0,
@@ -125,14 +136,16 @@ def _lifted_plan(pair, p0, pf, vertices, layout, length, options, meter=None) ->
         on="obj2",
         rtol=rtol,
         atol=atol,
-        n_save=n_save,
+        ts=s,
         max_steps=max_steps,
         progress_meter=meter,
         throw=False,
     )
+    traj = timed_by_length(traj, s, rate)
     if length is None:
         length = traj.rolled_length
-    return _finish(pair, p0, pf, traj, segments, length, tol)
+    plan = _finish(pair, p0, pf, traj, segments, length, tol)
+    return eqx.tree_at(lambda p: p.knots, plan, knots, is_leaf=lambda x: x is None)
 
 
 def _searched_plan(
@@ -269,13 +282,16 @@ class AbstractPlanner(eqx.Module):
         )
 
 
-def _check_pair(pair, who: str) -> None:
+def _check_pair(pair, who: str, disk_ok: bool = False) -> None:
     if not isinstance(pair, ContactPair):
         raise TypeError(
             f"{who}: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
         )
-    if pair.is_disk:
-        raise ValueError(f"{who}: planning for jr.Disk is not supported; use jr.lift.")
+    if pair.is_disk and not disk_ok:
+        raise ValueError(
+            f"{who}: this planner does not plan for jr.Disk; use jr.DiskPlanePlanner() "
+            "(jr.default_planner's choice for the disk)."
+        )
 
 
 def _is_ball_on_plane(pair: ContactPair) -> bool:
@@ -529,11 +545,13 @@ def default_planner(pair: ContactPair, **options) -> AbstractPlanner:
         jr.default_planner(jr.ContactPair(jr.Ellipsoid(1, 0.8, 1.3), jr.Plane()))
         # ConvexPlanePlanner(rtol=None, ..., seed=0, restarts=4)
     """
-    _check_pair(pair, "default_planner")
+    _check_pair(pair, "default_planner", disk_ok=True)
     unknown = sorted(set(options) - _OPTIONS)
     if unknown:
         raise TypeError(f"plan: unknown keyword arguments {unknown}.")
-    if _is_ball_on_plane(pair):
+    if pair.is_disk:
+        from ._disk import DiskPlanePlanner as cls
+    elif _is_ball_on_plane(pair):
         cls = BallPlanePlanner
     elif _is_convex_on_plane(pair):
         cls = ConvexPlanePlanner
@@ -544,7 +562,7 @@ def default_planner(pair: ContactPair, **options) -> AbstractPlanner:
 
 
 def _planner_for(pair, planner, options, who: str) -> AbstractPlanner:
-    _check_pair(pair, who)
+    _check_pair(pair, who, disk_ok=True)
     if planner is None:
         return default_planner(pair, **options)
     if not isinstance(planner, AbstractPlanner):
@@ -567,6 +585,9 @@ def plan(
     planner: AbstractPlanner | None = None,
     *,
     progress_meter: Any = None,
+    region1: Any = None,
+    region2: Any = None,
+    objective: str | None = None,
     **options,
 ) -> Plan:
     """A rolling path from `p0` to `pf` (the paper's Problem 2, docs/math.md section 7).
@@ -588,9 +609,17 @@ def plan(
       `n_save`: trajectory samples (default 801); `max_steps`.
     - `progress_meter`: a diffrax progress meter (default none): the final lift's
       for the ball, the search rounds' for the other planners.
+    - `region1`, `region2`: regions of obj1 and obj2 (`jr.ChartBox`,
+      `jr.SurfaceBall`) the contact point must stay in: a planned path that leaves
+      one is re-optimised with the region as a constraint (`jr.shorten`'s
+      machinery), and every sample of the returned trajectory is inside, else the
+      status is "region_unreachable" (`RESULTS.region_unreachable`).
+    - `objective`: None (the planner's path) or `"length"`: the path shortened by
+      `jr.shorten` (same ends, shorter rolled length).
 
-    **Returns:** a `jr.Plan`; `plan.status` is "converged", "unreachable" or
-    "failed". Raises `ValueError` for a bad start or target (NaN, outside every
+    **Returns:** a `jr.Plan`, timed by its rolled length (`plan.trajectory.ts`
+    is the fraction of `plan.length` rolled); `plan.status` is "converged",
+    "unreachable", "region_unreachable" or "failed". Raises `ValueError` for a bad start or target (NaN, outside every
     chart, singular), or for a planner that cannot plan for the pair.
 
     **Example:**
@@ -600,9 +629,28 @@ def plan(
         result.status, result.error
         jr.plan(pair, jnp.zeros(5), result.pf, planner=jr.ShootingPlanner())
     """
-    return _planner_for(pair, planner, options, "plan").plan(
+    out = _planner_for(pair, planner, options, "plan").plan(
         pair, p0, pf, progress_meter=progress_meter
     )
+    return _post_step(pair, out, region1, region2, objective, options, "plan")
+
+
+def _post_step(pair, out, region1, region2, objective, options, who):
+    """The regions and the length objective, after the planner (`jr.shorten`)."""
+    if objective not in (None, "length"):
+        raise ValueError(
+            f'{who}: `objective` must be None or "length", got {objective!r}.'
+        )
+    if region1 is None and region2 is None and objective is None:
+        return out
+    from ._shorten import _post  # the post-step builds on this module's plans
+
+    keep = {k: options[k] for k in ("tol", "rtol", "atol", "n_save") if k in options}
+    return _post(
+        pair, out, region1, region2, objective == "length", None, None,
+        keep.get("tol"), keep.get("rtol"), keep.get("atol"), keep.get("n_save"),
+        options.get("max_steps", 16384), False,
+    )  # fmt: skip
 
 
 def plan_many(
@@ -612,14 +660,18 @@ def plan_many(
     planner: AbstractPlanner | None = None,
     *,
     progress_meter: Any = None,
+    region1: Any = None,
+    region2: Any = None,
+    objective: str | None = None,
     **options,
 ) -> Plan:
     """Batched `plan`: `p0s`, `pfs` of shape (B, 5) (or batched `Config`s). One
     jit-compiled, vmapped program; returns a `Plan` whose array fields have a
     leading batch axis (`result`, `error`, `length`, `trajectory`, ...). Batched
     planning is `jr.BallPlanePlanner`'s (a ball on a plane); other planners raise
-    `ValueError`. `planner`, `progress_meter` and `options` as for `jr.plan` (the
-    meter follows the batch's slowest lift)."""
-    return _planner_for(pair, planner, options, "plan_many").plan_many(
+    `ValueError`. `planner`, `progress_meter`, `region1`, `region2`, `objective`
+    and `options` as for `jr.plan` (the meter follows the batch's slowest lift)."""
+    out = _planner_for(pair, planner, options, "plan_many").plan_many(
         pair, p0s, pfs, progress_meter=progress_meter
     )
+    return _post_step(pair, out, region1, region2, objective, options, "plan_many")
