@@ -41,6 +41,7 @@ def test_every_example_is_tested():
         "holonomy_search",
         "design_loop",
         "tour",
+        "superquadric",  # smoke-run in tests/test_implicit.py
     }
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
