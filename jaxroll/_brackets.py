@@ -143,17 +143,91 @@ def _level_plan(left, right, degree, k):
 def _frame_function(fields: Callable, m: int, depth: int) -> Callable:
     """`fn(p) -> (frame, scales)`: the Hall basis of the columns of `fields(p)` (n, m)
     up to `depth`, columns in `hall_basis` order, and each column's cancellation
-    scale (see `lie_frame`)."""
+    scale (see `lie_frame`). Up to degree 3 (every default of jaxroll) the frame
+    comes from one batched second-order jvp (`_second_order_frame`); deeper frames
+    nest one batched jvp per degree."""
+    if depth <= 3:
+        return _second_order_frame(fields, m, depth)
+    return _nested_frame(fields, m, depth)
+
+
+def _check_fields(f, p, m: int) -> None:
+    if f.ndim != 2 or f.shape != (p.shape[0], m):
+        raise ValueError(
+            f"lie_frame: `fields(p)` must have shape ({p.shape[0]}, {m}) (one "
+            f"column per vector field), got {f.shape}."
+        )
+
+
+def _second_order_frame(fields: Callable, m: int, depth: int) -> Callable:
+    """The Hall frame up to degree 3 from the jet of `F = fields` at `p` to second
+    order (docs/math.md section 4): with `J_c = DX_c` and `H_c[a, b] = D^2 X_c[X_a,
+    X_b]`,
+
+        [X_a, X_b]        = J_b X_a - J_a X_b,
+        [X_c, [X_a, X_b]] = DY X_c - J_c Y,   Y = [X_a, X_b],
+        DY X_c            = H_b[a, c] + J_b J_a X_c - H_a[b, c] - J_a J_b X_c.
+
+    `J` and the `H` needed come from one `jax.vmap` of a jvp of a jvp of `F` (over
+    the n unit tangents, for `J`, and the pairs `(X_a, X_b)`, `a <= b`), so the
+    program holds `F` and its second-order jvp once: about a third of the nested
+    route's size (`_nested_frame`, the same values to round-off and the same
+    cancellation scales), which is what compile time follows."""
+    words, left, right, degree = _hall_indices(m, depth)
+
+    def fn(p):
+        p = as_float(p)
+        f = fields(p)
+        _check_fields(f, p, m)
+        n = p.shape[0]
+        if depth == 1:
+            return f, safe_norm(f, axis=0)
+        # Tangent pairs (v, w) of the batched jvp of a jvp: (e_j, 0) gives the
+        # Jacobian's columns, (X_a, X_b) the second derivatives degree 3 needs.
+        pairs = [(a, b) for a in range(m) for b in range(a, m)] if depth == 3 else []
+        inner = [jnp.eye(n, dtype=p.dtype)] + [f[:, a][None] for a, _ in pairs]
+        outer = [jnp.zeros((n, n), p.dtype)] + [f[:, b][None] for _, b in pairs]
+        inner, outer = jnp.concatenate(inner), jnp.concatenate(outer)
+
+        def second(v, w):
+            dfv = lambda q: jax.jvp(fields, (q,), (v,))[1]
+            return jax.jvp(dfv, (p,), (w,))
+
+        first, hess = jax.vmap(second)(inner, outer)  # (K, n, m) each
+        jac = jnp.moveaxis(first[:n], 0, 1)  # (n, n, m): jac[:, :, c] = DX_c
+        pair_index = {ab: n + j for j, ab in enumerate(pairs)}
+
+        def H(c, a, b):  # D^2 X_c[X_a, X_b]
+            return hess[pair_index[(min(a, b), max(a, b))], :, c]
+
+        cols = [f[:, i] for i in range(m)]
+        scales = [safe_norm(c) for c in cols]
+        for i in range(m, len(words)):
+            a, b = left[i], right[i]
+            if degree[i] == 2:
+                db_a, da_b = jac[:, :, b] @ cols[a], jac[:, :, a] @ cols[b]
+            else:  # a generator c = a, Y = [X_a', X_b'] at index b
+                c, (a2, b2) = a, (left[b], right[b])
+                Ja, Jb, Jc = jac[:, :, a2], jac[:, :, b2], jac[:, :, c]
+                xc = cols[c]
+                db_a = H(b2, a2, c) + Jb @ (Ja @ xc) - H(a2, b2, c) - Ja @ (Jb @ xc)
+                da_b = Jc @ cols[b]
+            cols.append(db_a - da_b)
+            scales.append(safe_norm(db_a) + safe_norm(da_b))
+        return jnp.stack(cols, axis=1), jnp.stack(scales)
+
+    return fn
+
+
+def _nested_frame(fields: Callable, m: int, depth: int) -> Callable:
+    """The Hall frame to any depth, one `jax.vmap` of jvps of the previous degree's
+    frame function per degree (only along the columns each new bracket needs)."""
     words, left, right, degree = _hall_indices(m, depth)
     counts = [sum(1 for d in degree if d <= k) for k in range(depth + 1)]
 
     def level(k: int, p, with_scales: bool):
         f = fields(p)
-        if f.ndim != 2 or f.shape != (p.shape[0], m):
-            raise ValueError(
-                f"lie_frame: `fields(p)` must have shape ({p.shape[0]}, {m}) (one "
-                f"column per vector field), got {f.shape}."
-            )
+        _check_fields(f, p, m)
         if k == 1:
             return f, (safe_norm(f, axis=0) if with_scales else None)
         cols, scales = level(k - 1, p, with_scales)

@@ -16,7 +16,7 @@ from ._contact import Config, ContactPair
 from ._custom_types import ConfigCoords
 from ._misc import eps
 from ._progress import Progress, as_meter
-from ._results import RESULTS, status_result
+from ._results import RESULTS, raise_if_failed, status_result
 
 # --------------------------------------------------------------- growth vector
 
@@ -125,7 +125,14 @@ def _growth(pair, coords, charts, depth: int, rtol):
     return frame, scales, tuple(svs), jnp.stack(ranks).astype(jnp.int32), status
 
 
-_growth_jit = eqx.filter_jit(_growth)
+@eqx.filter_jit
+def _growth_program(pair, coords, charts, depth: int, rtol):
+    """`growth_vector`'s one compiled program: the frame, its singular values and
+    ranks, and the configuration's result code (checked after it returns, so there
+    is no host callback in it and the persistent cache can store it). `rtol` is
+    traced: another tolerance does not recompile."""
+    frame, scales, svs, ranks, status = _growth(pair, coords, charts, depth, rtol)
+    return frame, scales, svs, ranks, status_result(status), rtol
 
 
 def growth_vector(
@@ -156,21 +163,21 @@ def growth_vector(
     cfg = pair.config(p)
     dtype = cfg.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else rtol
+    if not isinstance(rtol_, jax.core.Tracer):
+        rtol_ = np.asarray(rtol_, dtype)
     static = static_charts(cfg.charts)
     charts = cfg.charts if static is None else static
-    frame, scales, svs, ranks, status = _growth_jit(
+    frame, scales, svs, ranks, result, rtol_ = _growth_program(
         pair, cfg.coords, charts, depth, rtol_
     )
-    result = status_result(status)
-    if throw:
-        ranks = result.error_if(ranks, result != RESULTS.successful)
+    ranks = raise_if_failed(ranks, result, "growth_vector: ", throw)
     words = hall_basis(2, depth)
     return GrowthVector(
         ranks=ranks,
         singular_values=svs,
         frame=frame,
         scales=scales,
-        rtol=jnp.asarray(rtol_, dtype),
+        rtol=rtol_,
         result=result,
         words=words,
         dim=pair.dim,
