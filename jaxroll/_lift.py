@@ -41,6 +41,7 @@ from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
 from ._results import RESULTS, raise_if_failed
+from ._rotation_lift import rotation_program, use_rotation_route
 from ._surface import AbstractSurface
 from ._types import Trajectory
 
@@ -423,6 +424,7 @@ def lift(
     curve_tol: float | None = None,
     progress_meter: diffrax.AbstractProgressMeter | None = None,
     throw: bool = True,
+    route: Literal["auto", "chart", "rotation"] = "auto",
 ) -> Trajectory:
     """Roll `pair.obj1` on `pair.obj2` so that the contact point follows `curve`
     (Proposition 4.1 / Corollary 4.1; docs/math.md section 5), no slip and no spin.
@@ -469,6 +471,16 @@ def lift(
       `diffrax.NoProgressMeter()`; under `vmap` it follows the slowest element).
     - `throw`: raise on failure (default). With `throw=False` the `result` field holds
       the code, per batch element under `vmap`; other elements are unaffected.
+    - `route`: `"auto"` (default) lifts a sphere rolling on a plane or on a sphere
+      (the surfaces' `sphere_radius` / `flat` capabilities) on SO(3), with the
+      default adaptive step control: a `jr.curves.Polyline` on a flat obj2 in closed
+      form (products of rotations), any other curve by integrating the orientation
+      quaternion with diffrax (`solver`, `rtol`, `atol`, ... as above; no chart
+      coordinates, so no poles and no chart switches), the same `Trajectory` with
+      charts chosen along the saved rows by the `chart_margin` rule and `psi`
+      continued between saved rows (mod 2 pi with only end points saved);
+      `"chart"` forces the general chart ODE; `"rotation"` forces the SO(3) route
+      (ValueError naming why when the pair has none). `jaxroll._rotation_lift`.
 
     **Returns:** a `jr.Trajectory`.
 
@@ -531,7 +543,11 @@ def lift(
     # Dispatch point: a pair with an exact route (e.g. a rotation formulation) is
     # sent to it here, before the general program; its program must return the same
     # `Trajectory`, and `raise_if_failed` below applies to it as well.
-    traj = _lift_program(
+    if use_rotation_route(pair, route, stepsize_controller):
+        program = rotation_program
+    else:
+        program = _lift_program
+    traj = program(
         pair,
         p0,
         curve,
