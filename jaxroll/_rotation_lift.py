@@ -29,7 +29,6 @@ defines it. `psi` is continued across saved rows (each row within pi of the one
 before), so with only end points saved (`n_save=2`) its value is known modulo 2 pi.
 """
 
-from typing import Any
 
 import diffrax
 import equinox as eqx
@@ -41,14 +40,14 @@ from jaxtyping import Array
 
 from . import _so3 as so3
 from ._contact import Config, ContactPair
-from ._curves import AbstractCurve, Polyline, _segment, as_curve
+from ._curves import AbstractCurve, Polyline, _check_user_curve, _segment
 from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import safe_norm, wrap_angle
 from ._results import RESULTS
 from ._types import Trajectory
 
-__all__ = ["rotation_lift", "rotation_route_reason"]
+__all__ = ["rotation_program", "rotation_route_reason", "use_rotation_route"]
 
 
 def rotation_route_reason(pair: ContactPair) -> str | None:
@@ -265,16 +264,36 @@ def _all_finite(tree) -> Array:
 
 
 @eqx.filter_jit
-def _rotation_program(
+def rotation_program(
     pair: ContactPair,
     p0: Config,
     curve: AbstractCurve,
     ts: Array,
+    rtol: Array,
+    atol: Array,
+    curve_tol: Array,
+    solver: diffrax.AbstractSolver | None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None,
+    adjoint: diffrax.AbstractAdjoint | None,
+    progress_meter: diffrax.AbstractProgressMeter,
+    *,
     cb: int,
-    ends_only: bool,
-    options: dict[str, Any],
+    margin: float,
+    dt0: float | None,
+    max_steps: int,
+    ends: tuple[int, ...] | None,
 ) -> Trajectory:
-    """The whole rotation-route lift, one compiled program (`rotation_lift`)."""
+    """The rotation route of `jr.lift` (`route="rotation"`, or `"auto"` where
+    `use_rotation_route` says so), one compiled program with the arguments of the
+    general program (`jaxroll._lift._lift_program`, already checked by `jr.lift`) and
+    the same `jr.Trajectory`, result code included (raising is the caller's).
+
+    A `jr.curves.Polyline` on a flat obj2 is lifted in closed form (`num_steps` 0);
+    any other curve by integrating the orientation quaternion with diffrax (default
+    `Dopri8` in float64, `Tsit5` in float32, `PIDController(rtol, atol)`, the
+    curve's `jump_ts` as clipped steps)."""
+    _check_user_curve(curve)
+    ts = jnp.asarray(ts, p0.coords.dtype)
     dtype = p0.coords.dtype
     finite = _all_finite((p0.coords, curve, pair))
     stand_in = lambda tree: jax.tree_util.tree_map(
@@ -292,9 +311,7 @@ def _rotation_program(
     surf_c = (pair.obj1, pair.obj2)[cb]
     x_curve = rolling.point(t0)
     x_p0 = surf_c.embed((p0.u1, p0.u2)[cb], rolling.c0)
-    mismatch = ~(
-        safe_norm(x_curve - x_p0) <= options["curve_tol"] * (1.0 + safe_norm(x_p0))
-    )
+    mismatch = ~(safe_norm(x_curve - x_p0) <= curve_tol * (1.0 + safe_norm(x_p0)))
 
     g0 = pair.pose(p0, check=False)
     q0 = so3.from_matrix(g0[:3, :3])
@@ -309,26 +326,21 @@ def _rotation_program(
         if cb == 0 and pair.obj2.flat:
             y0 += [g0[0, 3], g0[1, 3]]  # obj2's contact point, (p2 = o12 - r1 e_z)
         y0 = tuple(y0) + (jnp.zeros((), dtype),)
-        solver = options["solver"]
         if solver is None:
             solver = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
-        controller = options["stepsize_controller"]
+        controller = stepsize_controller
         if controller is None:
-            controller = diffrax.PIDController(
-                rtol=options["rtol"], atol=options["atol"], norm=_state_norm
-            )
+            controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
         adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
         jump_ts = curve.jump_ts
         if jump_ts is not None and adaptive:
             controller = diffrax.ClipStepSizeController(
                 controller, jump_ts=jnp.asarray(jump_ts, dtype)
             )
-        dt0 = options["dt0"]
-        if ends_only:
+        if ends is not None:
             saveat = diffrax.SaveAt(t0=True, t1=True)
         else:
             saveat = diffrax.SaveAt(ts=ts, t1=True)
-        adjoint = options["adjoint"]
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(rolling.vector_field),
             solver,
@@ -338,18 +350,16 @@ def _rotation_program(
             y0=y0,
             saveat=saveat,
             stepsize_controller=controller,
-            max_steps=options["max_steps"],
+            max_steps=max_steps,
             adjoint=diffrax.RecursiveCheckpointAdjoint()
             if adjoint is None
             else adjoint,
-            progress_meter=options["progress_meter"],
+            progress_meter=progress_meter,
             throw=False,
         )
         ys = sol.ys
-        if ends_only:
-            rows_idx = np.concatenate(
-                [(np.asarray(options["ts_concrete"]) == 1.0).astype(np.int64), [1]]
-            )
+        if ends is not None:
+            rows_idx = np.asarray(list(ends) + [1], np.int64)
             ys = tuple(x[rows_idx] for x in ys)
         finite_ys = jnp.all(jnp.isfinite(jnp.stack(ys, axis=-1)), axis=-1)
         ys = tuple(jnp.where(finite_ys, x, 0.0) for x in ys)
@@ -358,9 +368,7 @@ def _rotation_program(
         res = RESULTS.promote(sol.result)
         res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
 
-    states, charts, poses, omega, length = _trajectory_rows(
-        rolling, p0, rows, options["chart_margin"]
-    )
+    states, charts, poses, omega, length = _trajectory_rows(rolling, p0, rows, margin)
     if not polygon:
         bad = lambda x: jnp.where(
             finite_ys.reshape(finite_ys.shape + (1,) * (x.ndim - 1)), x, jnp.inf
@@ -383,7 +391,7 @@ def _rotation_program(
     )
     # The start in the charts the rows start from (p0's, or better ones near an edge).
     c_start = [
-        _keep_or_move(surf, surf.embed(q, c), c, options["chart_margin"])
+        _keep_or_move(surf, surf.embed(q, c), c, margin)
         for surf, q, c in ((pair.obj1, p0.u1, p0.chart1), (pair.obj2, p0.u2, p0.chart2))
     ]
     start_status = jnp.maximum(
@@ -413,62 +421,34 @@ def _rotation_program(
     )
 
 
-def rotation_lift(
-    pair: ContactPair,
-    p0: Config,
-    curve: AbstractCurve,
-    on: str = "obj2",
-    *,
-    ts: Any,
-    solver: diffrax.AbstractSolver | None = None,
-    rtol: float = 1e-9,
-    atol: float = 1e-9,
-    dt0: float | None = None,
-    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
-    max_steps: int = 4096,
-    chart_margin: float = 0.5,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    curve_tol: float = 1e-8,
-    progress_meter: Any = None,
-) -> Trajectory:
-    """The rotation route of `jr.lift` (`route="rotation"`): the same arguments and
-    the same `jr.Trajectory`, for a pair that `rotation_route_reason` accepts. `p0`
-    is a `jr.Config`, `curve` a `jr.curves` curve, `ts` the save times (1-d; a
-    concrete NumPy array, or traced), the options already checked by `jr.lift`.
-    Returns the trajectory with its result code (raising is the caller's).
+ROUTES = ("auto", "chart", "rotation")
 
-    A `jr.curves.Polyline` on a flat obj2 is lifted in closed form (`num_steps` 0);
-    any other curve by integrating the orientation quaternion with diffrax (default
-    `Dopri8` in float64, `Tsit5` in float32, `PIDController(rtol, atol)`, the
-    curve's `jump_ts` as clipped steps)."""
-    reason = rotation_route_reason(pair)
-    if reason is not None:
+
+def use_rotation_route(pair: ContactPair, route: str, stepsize_controller) -> bool:
+    """The one dispatch point of `jr.lift`'s routes (trace time, static): whether
+    `route` (`"auto"`, `"chart"`, `"rotation"`) sends this lift to
+    `rotation_program`. `"auto"` takes the rotation route when the pair has one
+    (`rotation_route_reason`) and the step-size control is the default adaptive one
+    (a given `stepsize_controller`, e.g. fixed steps, keeps the chart ODE);
+    `"rotation"` raises ValueError naming why when the pair has none."""
+    if route not in ROUTES:
         raise ValueError(
-            f"lift: route='rotation' needs a sphere on a plane or a sphere; {reason}."
+            f'lift: `route` must be "auto", "chart" or "rotation", got {route!r}.'
         )
-    cb = 0 if on == "obj1" else 1
-    curve = as_curve(curve)
-    dtype = p0.coords.dtype
-    if isinstance(ts, jax.core.Tracer):
-        ts_concrete = None
-        ts = ts.astype(dtype)
-    else:
-        ts_concrete = tuple(float(x) for x in np.asarray(ts, np.float64).reshape(-1))
-        ts = jnp.asarray(ts_concrete, dtype)
-    ends_only = ts_concrete is not None and all(x in (0.0, 1.0) for x in ts_concrete)
-    options = dict(
-        solver=solver,
-        rtol=rtol,
-        atol=atol,
-        dt0=dt0,
-        stepsize_controller=stepsize_controller,
-        max_steps=max_steps,
-        chart_margin=float(chart_margin),
-        adjoint=adjoint,
-        curve_tol=curve_tol,
-        progress_meter=diffrax.NoProgressMeter()
-        if progress_meter is None
-        else progress_meter,
-        ts_concrete=ts_concrete if ends_only else None,
-    )
-    return _rotation_program(pair, p0, curve, ts, cb, ends_only, options)
+    if route == "chart" or pair.is_disk:
+        if route == "rotation":
+            raise ValueError(
+                "lift: route='rotation' needs a sphere rolling on a plane or a "
+                "sphere; obj1 is a jr.Disk."
+            )
+        return False
+    reason = rotation_route_reason(pair)
+    if route == "rotation":
+        if reason is not None:
+            raise ValueError(
+                "lift: route='rotation' needs a sphere rolling on a plane or a sphere "
+                f"(the rolling equations are then linear on SO(3)); {reason}. Use "
+                "route='chart' (or 'auto') for this pair."
+            )
+        return True
+    return reason is None and stepsize_controller is None
