@@ -238,22 +238,25 @@ def _locate(surface: _AbstractImplicit, point, tol):
 # ------------------------------------------------------------------- user bodies
 
 
-def _ray_root(F: Callable, center: Point, w: Point, bound) -> Array:
+def _ray_residual(t, args):
+    surface, c, w = args
+    return surface._value(c + t * w)
+
+
+def _ray_root(surface: "ImplicitSurface", w: Point) -> Array:
     """Distance `t` in `(0, bound)` with `F(c + t w) = 0`: bisection to a bracket of
     width `bound * 2^-20`, then Newton clipped to it (`optimistix`, differentiable by
-    the implicit function theorem). NaN when `F(c) >= 0` or `F(c + bound w) <= 0`
-    (no sign change on the ray) or Newton fails."""
+    the implicit function theorem in `w` and the surface's parameters). NaN when
+    `F(c) >= 0` or `F(c + bound w) <= 0` (no sign change on the ray) or Newton fails.
+    """
     dtype = w.dtype
-    bound = jnp.asarray(bound, dtype)
+    bound = jnp.asarray(surface.bound, dtype)
     zero = jnp.zeros((), dtype)
-
-    def g(t, args):
-        c, w = args
-        return F(c + t * w)
-
-    args = (center, w)
+    # The surface travels in `args` (a pytree), not in a closure: the residual is one
+    # module-level function, so optimistix sees the same `fn` for every surface.
+    args = (surface, surface._center(dtype), w)
     coarse = optx.root_find(
-        g,
+        _ray_residual,
         optx.Bisection(rtol=0.0, atol=0.0, flip=False),
         bound / 2,
         jax.lax.stop_gradient(args),
@@ -264,7 +267,7 @@ def _ray_root(F: Callable, center: Point, w: Point, bound) -> Array:
     t0 = jax.lax.stop_gradient(coarse.value)
     tol = 100 * eps(dtype)
     sol = optx.root_find(
-        g,
+        _ray_residual,
         optx.Newton(rtol=tol, atol=tol),
         t0,
         args,
@@ -272,7 +275,7 @@ def _ray_root(F: Callable, center: Point, w: Point, bound) -> Array:
         max_steps=32,
         throw=False,
     )
-    bracketed = (g(zero, args) < 0) & (g(bound, args) > 0)
+    bracketed = (_ray_residual(zero, args) < 0) & (_ray_residual(bound, args) > 0)
     ok = bracketed & (sol.result == optx.RESULTS.successful)
     return jnp.where(ok, sol.value, jnp.nan)
 
@@ -394,7 +397,7 @@ class ImplicitSurface(_AbstractImplicit):
         return self.center.astype(dtype)
 
     def _ray(self, w):
-        return _ray_root(self._value, self._center(w.dtype), w, self.bound)
+        return _ray_root(self, w)
 
 
 # ------------------------------------------------------------------ superquadric

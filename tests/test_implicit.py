@@ -92,14 +92,20 @@ def test_charts_cover_with_margin(bodies):
     assert float(jnp.min(edge)) >= 1.4 - np.pi / 4 - 1e-12
     back = jax.vmap(surf.embed)(q, chart)
     np.testing.assert_allclose(back, x, atol=TOL)
-    # best_chart agrees with locate; transition to a neighbouring chart and back
-    best, qb = jax.vmap(surf.best_chart)(q, chart)
+    # best_chart agrees with locate; the transition maps go through R^3: in every
+    # chart that contains the point, the inverse gives coordinates of that point
+    best, _ = jax.vmap(surf.best_chart)(q, chart)
     np.testing.assert_array_equal(best, chart)
-    q2 = surf.transition(q[0], int(chart[0]), (int(chart[0]) + 2) % 6)
-    if surf.in_domain(q2, (int(chart[0]) + 2) % 6):
-        np.testing.assert_allclose(
-            surf.embed(q2, (int(chart[0]) + 2) % 6), x[0], atol=TOL
-        )
+    overlaps = 0
+    for k in range(8):
+        for j in range(6):
+            qj = surf.transition(q[k], int(chart[k]), j)
+            if surf.in_domain(qj, j):
+                overlaps += 1
+                np.testing.assert_allclose(surf.embed(qj, j), x[k], atol=TOL)
+            else:
+                assert j != int(chart[k])
+    assert overlaps >= 16  # each point lies in its own chart and in others
 
 
 @pytest.mark.parametrize(
