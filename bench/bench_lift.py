@@ -5,8 +5,14 @@ Engines, side by side in one run, each at (at least) the same end-state accuracy
 1e-8 against a tight reference (max over loops and over the entries of the final
 rotation R12, which is chart independent; the final plane point is exact for all):
 
-- jaxroll: `jr.lift_many` (chunked `vmap` of `jr.lift`, load-balanced, chart
-  switching, diffrax underneath).
+- jaxroll: `jr.lift_many(..., route="chart")`, the general route (chunked `vmap` of
+  `jr.lift`, load-balanced, the chart ODE with chart switching, diffrax underneath).
+- jaxroll_rotation: `jr.lift_many(..., route="auto")`, which for this pair (a sphere
+  on the plane) takes the rotation route on SO(3): polygons in closed form
+  (products of rotations), smooth loops by diffrax on the orientation quaternion.
+- jit_vmap_lift: what a user writes first, `jax.jit(jax.vmap(jr.lift))` with
+  end-only saves (`n_save=2`), on the rotation route (and `jit_vmap_lift_chart` on
+  the general route), against `lift_many` on the same route.
 - (a) scipy `solve_ivp` (DOP853) looping over a sample of the loops, with the same
   chart switching (terminal events) and corners (segment by segment).
 - (b) numpy-vectorized fixed-step RK4 of the closed-form ball-plane equations in the
@@ -15,6 +21,9 @@ rotation R12, which is chart independent; the final plane point is exact for all
 - (c) a plain `jax.vmap` of `diffrax.diffeqsolve` on a generic autodiff right-hand
   side (geometry by `jax.jacfwd` of chart 0, as a user would write it), same solver,
   tolerances and jump times as jaxroll.
+
+A third family, "user": the Fourier loops written as a user function
+(`jr.curves.UserCurve(fn, params)`), against the same NumPy RK4 and reference.
 
 References: polygons, exact (each straight segment is a rotation about e_z x d);
 Fourier loops, jaxroll at rtol = atol = 1e-13 cross-checked against scipy DOP853 at
@@ -281,10 +290,21 @@ def scipy_fourier(a, b, tol):
 PAIR = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 
 
+def user_fourier(t, params):
+    """The Fourier loop through the origin as a user would write it."""
+    a, b = params
+    ang = 2 * jnp.pi * jnp.arange(1, a.shape[0] + 1, dtype=t.dtype) * t
+    return (jnp.cos(ang) - 1) @ a + jnp.sin(ang) @ b
+
+
 def jaxroll_curves(kind, data):
     if kind == "polygons":
         return eqx.filter_vmap(jr.curves.Polyline)(jnp.asarray(data))
     a, b = data
+    if kind == "user":
+        return eqx.filter_vmap(lambda a, b: jr.curves.UserCurve(user_fourier, (a, b)))(
+            jnp.asarray(a), jnp.asarray(b)
+        )
     return eqx.filter_vmap(lambda a, b: jr.curves.FourierLoop(jnp.zeros(2), a, b))(
         jnp.asarray(a), jnp.asarray(b)
     )
@@ -306,15 +326,39 @@ def jaxroll_lift(curves, devices=None, **options):
     )
 
 
-def jaxroll_run(kind, data, devices=None, **options):
+def batched_curves(kind, data):
     # The batched curves are input data: built once, outside the timings.
     key = (kind, id(data))
     if key not in _CURVES:
         _CURVES[key] = (data, jax.block_until_ready(jaxroll_curves(kind, data)))
-    traj = jaxroll_lift(_CURVES[key][1], devices, **options)
+    return _CURVES[key][1]
+
+
+def jaxroll_run(kind, data, devices=None, route="chart", **options):
+    traj = jaxroll_lift(batched_curves(kind, data), devices, route=route, **options)
     R = traj.poses[:, -1, :3, :3]
     jax.block_until_ready(R)
     return np.asarray(R), np.asarray(traj.num_steps), np.asarray(traj.result._value)
+
+
+_VMAPPED = {}
+
+
+def jit_vmap_run(kind, data, route, **options):
+    """`jax.jit(jax.vmap(jr.lift))` with end-only saves, as a user writes it."""
+    options = {k: v for k, v in options.items() if k != "chunk_size"}
+    key = (route, tuple(sorted((k, str(v)) for k, v in options.items())))
+    if key not in _VMAPPED:
+
+        def one(curve):
+            traj = jr.lift(
+                PAIR, jnp.zeros(5), curve, n_save=2, throw=False, route=route, **options
+            )
+            return traj.poses[-1, :3, :3], traj.num_steps, traj.result._value
+
+        _VMAPPED[key] = jax.jit(jax.vmap(one))
+    out = jax.block_until_ready(_VMAPPED[key](batched_curves(kind, data)))
+    return tuple(np.asarray(x) for x in out)
 
 
 # ----------------------------------------------------- (c) plain vmap diffrax
@@ -622,12 +666,118 @@ def bench_kind(kind, data, Rref, args, options, solver, repeats, B):
     return entry
 
 
+def rk4_ladder(kind, data, Rref):
+    """Fewest NumPy RK4 steps per piece on a ladder reaching the target accuracy."""
+    ladder = [8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024]
+    if kind != "polygons":
+        ladder = [x * 5 for x in ladder]
+    run_rk4 = (
+        (lambda n: rk4_polygons(data, n))
+        if kind == "polygons"
+        else (lambda n: rk4_fourier(data[0], data[1], n))
+    )
+    for n in ladder:
+        if max_err(run_rk4(n), Rref) <= TARGET:
+            return n, run_rk4
+    return ladder[-1], run_rk4
+
+
+def bench_rotation(kind, data, Rref, args, options, repeats, B):
+    """The rotation route (`route="auto"` for this pair) side by side with NumPy RK4
+    at equal accuracy, `jax.jit(jax.vmap(jr.lift))` with end-only saves, and, for the
+    families that have it, the general route (`route="chart"`), all in interleaved
+    rounds; each jaxroll route at the loosest tolerance of a ladder reaching the
+    target accuracy."""
+    entry = {}
+    tols = (1e-8, 5e-9, 2e-9, 1e-9, 5e-10)
+
+    def ladder(run):
+        for tol in tols:
+            t0 = time.perf_counter()
+            R, steps, codes = run(tol)
+            first = time.perf_counter() - t0
+            if max_err(R, Rref) <= TARGET and np.all(codes == 0):
+                return tol, first
+        return tol, first
+
+    rot = lambda tol: jaxroll_run(
+        kind, data, route="auto", rtol=tol, atol=tol, **options
+    )
+    vm = lambda route, tol: jit_vmap_run(
+        kind, data, route, rtol=tol, atol=tol, **options
+    )
+    tol_r, first_r = ladder(rot)
+    tol_v, first_v = ladder(lambda tol: vm("auto", tol))
+    n_ok, run_rk4 = rk4_ladder(kind, data, Rref)
+    fns = {
+        "lift_many": lambda: rot(tol_r),
+        "jit_vmap_lift": lambda: vm("auto", tol_v),
+        "numpy_rk4": lambda: run_rk4(n_ok),
+    }
+    firsts = {"lift_many": first_r, "jit_vmap_lift": first_v}
+    tols_used = {"lift_many": tol_r, "jit_vmap_lift": tol_v}
+    if kind != "user":
+        chart = lambda tol: jaxroll_run(
+            kind, data, route="chart", rtol=tol, atol=tol, **options
+        )
+        tol_c, first_c = ladder(chart)
+        tol_cv, first_cv = ladder(lambda tol: vm("chart", tol))
+        fns["lift_many_chart"] = lambda: chart(tol_c)
+        fns["jit_vmap_lift_chart"] = lambda: vm("chart", tol_cv)
+        firsts.update(lift_many_chart=first_c, jit_vmap_lift_chart=first_cv)
+        tols_used.update(lift_many_chart=tol_c, jit_vmap_lift_chart=tol_cv)
+    timings = interleaved(fns, repeats)
+    for name, (med, times, out) in timings.items():
+        row = {"seconds": med, "times": times, "loops_per_s": B / med}
+        if name == "numpy_rk4":
+            row.update(steps_per_piece=n_ok, max_error=max_err(out, Rref))
+        else:
+            R, steps, codes = out
+            row.update(
+                route="rotation" if name in ("lift_many", "jit_vmap_lift") else "chart",
+                **{"rtol=atol": tols_used[name]},
+                first_call_seconds=firsts[name],
+                steps_mean=float(np.mean(steps)),
+                steps_max=int(np.max(steps)),
+                failed=int((codes != 0).sum()),
+                max_error=max_err(R, Rref),
+            )
+        entry[name] = row
+        print(kind, "rotation bench", name, json.dumps(row, default=float)[:240])
+    np_rate = entry["numpy_rk4"]["loops_per_s"]
+    entry["speedup"] = {
+        "rotation_lift_many_vs_numpy_rk4": entry["lift_many"]["loops_per_s"] / np_rate,
+        "rotation_jit_vmap_vs_numpy_rk4": entry["jit_vmap_lift"]["loops_per_s"]
+        / np_rate,
+        "jit_vmap_over_lift_many_seconds": entry["jit_vmap_lift"]["seconds"]
+        / entry["lift_many"]["seconds"],
+    }
+    if "lift_many_chart" in entry:
+        entry["speedup"].update(
+            chart_lift_many_vs_numpy_rk4=entry["lift_many_chart"]["loops_per_s"]
+            / np_rate,
+            rotation_vs_chart=entry["lift_many"]["loops_per_s"]
+            / entry["lift_many_chart"]["loops_per_s"],
+            chart_jit_vmap_over_lift_many_seconds=entry["jit_vmap_lift_chart"][
+                "seconds"
+            ]
+            / entry["lift_many_chart"]["seconds"],
+        )
+    print(kind, "rotation speedups", json.dumps(entry["speedup"], default=float))
+    return entry
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="small smoke run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--chunk", type=int, default=256)
     ap.add_argument("--scipy-sample", type=int, default=48)
+    ap.add_argument(
+        "--rotation-only",
+        action="store_true",
+        help="only the rotation-route comparison (with the chart route beside it)",
+    )
     args = ap.parse_args()
     B = 256 if args.quick else 4096
     repeats = 2 if args.quick else args.repeats
@@ -657,6 +807,23 @@ def main():
         f"fourier reference vs scipy DOP853(1e-13) on 16 loops: {report['fourier_reference_vs_scipy_1e-13']:.1e}"
     )
 
+    # ---- the rotation route (sphere pairs), with the general route beside it
+    problems["user"] = problems["fourier"]
+    refs["user"] = refs["fourier"]
+    report["rotation"] = {
+        kind: bench_rotation(
+            kind, problems[kind], refs[kind], args, options, repeats, B
+        )
+        for kind in ("polygons", "fourier", "user")
+    }
+    if args.rotation_only:
+        report["machine"]["loadavg_end"] = os.getloadavg()
+        os.makedirs(RESULTS_DIR, exist_ok=True)
+        name = "lift_rotation_quick.json" if args.quick else "lift_rotation.json"
+        with open(os.path.join(RESULTS_DIR, name), "w") as f:
+            json.dump(report, f, indent=2, default=float)
+        return
+
     for kind in ("polygons", "fourier"):
         report[kind] = bench_kind(
             kind, problems[kind], refs[kind], args, options, solver, repeats, B
@@ -671,7 +838,7 @@ def main():
         curves = eqx.filter_vmap(
             lambda a, b: jr.curves.FourierLoop(jnp.zeros(2), a, b)
         )(a, b)
-        traj = jaxroll_lift(curves, rtol=tol, atol=tol, **options)
+        traj = jaxroll_lift(curves, route="chart", rtol=tol, atol=tol, **options)
         return jnp.sum(W[None] * traj.poses[:, -1, :3, :3])
 
     fwd = jax.jit(loss)
