@@ -47,10 +47,10 @@ if CACHE:
         from jaxroll import enable_compilation_cache
     except ImportError:  # a checkout before jr.enable_compilation_cache
         jax.config.update("jax_compilation_cache_dir", CACHE)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     else:
         enable_compilation_cache(CACHE)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 from hypothesis import settings  # noqa: E402
 
