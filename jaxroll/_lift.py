@@ -355,8 +355,10 @@ def _pack(y) -> tuple:
     chart_o, chart_c)` rather than one (6,) array. Under `vmap` each leaf's stage
     buffer is then (batch, stages), which a Runge-Kutta step combines without the
     transposing copy that a (batch, stages, 6) buffer needs (half the cost of a
-    vmapped Dopri8 step on small states: `bench/bench_lift_floor.py`)."""
-    return tuple(y[i] for i in range(6))
+    vmapped Dopri8 step on small states: `bench/bench_lift_floor.py`). Any length:
+    `jr.roll`'s state, through the same chart-switching solver, has 9 (8 for the
+    disk)."""
+    return tuple(y[i] for i in range(y.shape[0]))
 
 
 def _unpack(y) -> Array:

@@ -1,0 +1,136 @@
+"""The disk on the plane (the paper's Example 2.5) as a full citizen: commanded
+motion by `jr.roll` against the closed form of constant inputs (a circle), the
+no-slip check of its poses, contact-breaking commands as result codes, and plans
+that reach their targets (Example 3.3: the 4-dimensional configuration space is
+controllable)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxroll as jr
+
+
+@pytest.fixture(scope="module")
+def disk():
+    return jr.ContactPair(jr.Disk(0.7), jr.Plane())
+
+
+def test_constant_inputs_roll_a_circle(disk):
+    """Drive `a = u1'` and steer `b = psi'` constant: `psi = psi0 + b t` and the
+    contact point runs on a circle of radius `r a / b`, `(x, y)' = r a (cos psi,
+    -sin psi)`; the poses do not slip, and their spin about the normal is `b`."""
+    r, a, b = 0.7, 1.3, -0.8
+    p0 = jnp.array([0.4, 0.5, -0.2, 0.3])
+    traj = jr.roll(disk, p0, jnp.array([0.0, -a, b]), t1=2.0, n_save=401)
+    assert traj.result == jr.RESULTS.successful
+    t = np.asarray(traj.ts)
+    psi = 0.3 + b * t
+    rho = r * a / b
+    expected = np.stack(
+        [
+            0.4 + a * t,
+            0.5 + rho * (np.sin(psi) - np.sin(0.3)),
+            -0.2 + rho * (np.cos(psi) - np.cos(0.3)),
+            psi,
+        ],
+        -1,
+    )
+    np.testing.assert_allclose(traj.states, expected, atol=1e-9)
+    np.testing.assert_allclose(traj.final_length, r * a * 2.0, atol=1e-9)
+    check = jr.pose_check(disk, traj)
+    # finite differences of states interpolated to ~rtol = 1e-9, over dt = 0.005
+    assert check.max_slip < 1e-6
+    np.testing.assert_allclose(check.spin, abs(b), atol=1e-7)
+
+
+def test_tipping_or_normal_slip_breaks_contact(disk):
+    p0 = jnp.zeros(4)
+    traj = jr.roll(disk, p0, jnp.array([0.1, 1.0, 0.0]), n_save=3, throw=False)
+    assert jr.result_name(traj.result) == "breaks_contact"
+    with pytest.raises(jr.JaxrollError, match="upright"):
+        jr.roll(disk, p0, jnp.array([0.1, 1.0, 0.0]), n_save=3)
+    traj = jr.roll(
+        disk,
+        p0,
+        jnp.array([0.0, 1.0, 0.0]),
+        jnp.array([0.0, 0.0, 0.2]),
+        n_save=3,
+        throw=False,
+    )
+    assert jr.result_name(traj.result) == "breaks_contact"
+
+
+def test_sideways_slip_moves_across_heading(disk):
+    """Slip `v_y` along obj1's y1 (the axle) with the rolling at rest moves the
+    contact point by `v_y t` along y1 as the pose places it in the plane."""
+    p0 = jnp.array([0.3, 0.1, 0.2, 0.8])
+    traj = jr.roll(disk, p0, jnp.zeros(3), jnp.array([0.0, 0.5]), t1=1.0, n_save=5)
+    F1, _, _, _ = disk.contact_frames(p0)
+    y1 = np.asarray(disk.pose(p0))[:3, :3] @ np.asarray(F1)[:, 1]
+    assert abs(y1[2]) < 1e-12
+    expected = np.asarray(p0) + np.concatenate([[0.0], 0.5 * y1[:2], [0.0]])
+    np.testing.assert_allclose(traj.final_state, expected, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def disk_plans(disk):
+    rng = np.random.default_rng(3)
+    starts = rng.uniform(-2, 2, size=(3, 4))
+    targets = rng.uniform(-2, 2, size=(3, 4))
+    # One target straight ahead with the same rim angle and heading (no circle, no
+    # turn), one at the start's point (turns and a circle only).
+    targets[1] = starts[1] + np.array(
+        [0.0, 1.0 * np.cos(starts[1, 3]), -np.sin(starts[1, 3]), 0.0]
+    )
+    targets[1, 0] = starts[1, 0] + 1.0 / 0.7
+    targets[2, 1:3] = starts[2, 1:3]
+    return [
+        (s, f, jr.plan(disk, jnp.asarray(s), jnp.asarray(f)))
+        for s, f in zip(starts, targets, strict=True)
+    ]
+
+
+def test_default_planner_for_the_disk(disk):
+    assert isinstance(jr.default_planner(disk), jr.DiskPlanePlanner)
+
+
+def test_disk_plans_reach_their_targets(disk, disk_plans):
+    for s, f, plan in disk_plans:
+        assert plan.status == "converged", plan.message
+        assert float(plan.error) < 1e-9
+        assert float(jr.config_error(disk, plan.trajectory.final, f)) < 1e-9
+        np.testing.assert_allclose(plan.trajectory.states[0], s, atol=1e-12)
+        check = jr.pose_check(disk, plan.trajectory, plan.corner_ts)
+        assert check.max_slip < 1e-6
+        np.testing.assert_allclose(plan.length, plan.trajectory.final_length, atol=1e-9)
+
+
+def test_disk_plan_straight_ahead_is_just_the_line(disk_plans):
+    s, f, plan = disk_plans[1]
+    np.testing.assert_allclose(plan.length, 1.0, atol=1e-12)
+    # no turn: the heading never changes
+    np.testing.assert_allclose(plan.trajectory.states[:, 3], s[3], atol=1e-9)
+
+
+def test_disk_plan_time_has_no_idle_stretch(disk, disk_plans):
+    """Time is proportional to motion (rolled length plus r times the turned
+    angle): the disk moves or turns in every interval of the time axis."""
+    _, _, plan = disk_plans[0]
+    st = np.asarray(plan.trajectory.states)
+    step = 0.7 * np.abs(np.diff(st[:, 0])) + 0.7 * np.abs(np.diff(st[:, 3]))
+    assert np.all(step > 0)
+    # the same motion per sample (a sample across a knot may reverse and count less)
+    np.testing.assert_allclose(np.median(step), np.max(step), rtol=1e-6)
+
+
+def test_rolling_fields_are_rolls(disk):
+    """`pair.rolling_fields` (drive, steer) against `jr.roll` with omega = (0, -1,
+    0) and (0, 0, 1) over a short time: the first-order change."""
+    p0 = jnp.array([0.2, 0.1, -0.3, 0.6])
+    X = disk.rolling_fields(p0)
+    h = 1e-4
+    drive = jr.roll(disk, p0, jnp.array([0.0, -1.0, 0.0]), t1=h, n_save=2)
+    steer = jr.roll(disk, p0, jnp.array([0.0, 0.0, 1.0]), t1=h, n_save=2)
+    np.testing.assert_allclose((drive.final_state - p0) / h, X[:, 0], atol=1e-4)
+    np.testing.assert_allclose((steer.final_state - p0) / h, X[:, 1], atol=1e-12)
