@@ -509,8 +509,10 @@ def test_default_planner_follows_capabilities():
     for obj1, obj2, expected in cases:
         got = jr.default_planner(jr.ContactPair(obj1, obj2))
         assert type(got) is expected, (obj1, obj2, got)
+    disk = jr.ContactPair(jr.Disk(1.0), jr.Plane())
+    assert type(jr.default_planner(disk)) is jr.DiskPlanePlanner
     with pytest.raises(ValueError, match="jr.Disk"):
-        jr.default_planner(jr.ContactPair(jr.Disk(1.0), jr.Plane()))
+        jr.BallPlanePlanner().plan(disk, jnp.zeros(4), jnp.zeros(4))
 
 
 def test_user_ball_on_user_plane_gets_algorithm_41():
