@@ -18,7 +18,7 @@ from ._custom_types import ArrayLikeOrSequence, ConfigCoords, Pose, State
 from ._forms import Geometry
 from ._geometry import geometry_status, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
-from ._results import error_if, status_result
+from ._results import RESULTS, raise_if_failed, status_result
 from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
 
 
@@ -204,7 +204,12 @@ class ContactPair(eqx.Module):
         3 singular chart, 4 singular relative curvature: `jr.RESULTS.nonfinite_input`,
         `outside_domain`, `chart_singular`, `relative_curvature_singular`, whose
         messages the checked methods raise with."""
-        p = self.config(p)
+        return self._run(ContactPair._status, (self.config(p),), False, ())
+
+    def _status(self, p: Config, check: bool = False):
+        return self._status_code(p), ()
+
+    def _status_code(self, p: Config) -> Array:
         if self.is_disk:
             fin = jnp.all(jnp.isfinite(p.coords)) & parameters_finite(self)
             return jnp.where(fin, 0, 1).astype(jnp.int32)
@@ -218,22 +223,39 @@ class ContactPair(eqx.Module):
         bad = _relative_curvature_bad(g1.curvature + k2t, g1.curvature, k2t)
         return jnp.where((s == 0) & bad, 4, s).astype(jnp.int32)
 
-    def _checked(self, p: Config, x):
-        status = self.status(p)
-        return error_if(x, status != 0, status_result(status), "ContactPair: ")
+    def _result(self, p: Config, check: bool):
+        """`(result,)` of the configuration's status, for `_run` (none unchecked)."""
+        return (status_result(self._status_code(p)),) if check else ()
+
+    def _run(self, impl, args, check: bool, prefixes):
+        """Run the unchecked `impl(self, *args, check=check) -> (out, results)` as
+        one compiled program (`_method_program`; inlined when called inside a
+        trace), then raise the first failed result with its prefix (`check`)."""
+        leaves = jax.tree_util.tree_leaves((self, args))
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            out, results = impl(self, *args, check=check)
+        else:
+            out, results = _method_program(impl, self, args, check)
+        if check:
+            for res, prefix in zip(results, prefixes, strict=True):
+                out = raise_if_failed(out, res, prefix)
+        return out
 
     def relative_curvature(self, p, *, check: bool = True) -> Array:
         """`K1 + K2~`, `K2~ = R_psi K2 R_psi` (docs/math.md section 2). Shape (2, 2).
         `check`: raise for an invalid configuration (as `rolling_fields`; a singular
         relative curvature is returned, not raised)."""
-        p = self.config(p)
+        args = (self.config(p),)
+        return self._run(ContactPair._relative_curvature, args, check, _PREFIX)
+
+    def _relative_curvature(self, p: Config, check: bool):
         g1, g2 = self.geometries(p)
         out = g1.curvature + _tilde(g2.curvature, p.psi)
-        if check:
-            status = self.status(p)
-            bad = (status != 0) & (status != 4)
-            out = error_if(out, bad, status_result(status), "ContactPair: ")
-        return out
+        if not check:
+            return out, ()
+        status = self._status_code(p)
+        ok = (status == 0) | (status == 4)
+        return out, (RESULTS.where(ok, RESULTS.successful, status_result(status)),)
 
     # ------------------------------------------------------------ rolling fields
 
@@ -248,10 +270,12 @@ class ContactPair(eqx.Module):
         "driving" (unit rate of the rim angle) and "steering" (unit spin about the
         plane normal).
         """
-        p = self.config(p)
+        args = (self.config(p),)
+        return self._run(ContactPair._rolling_fields, args, check, _PREFIX)
+
+    def _rolling_fields(self, p: Config, check: bool):
         if self.is_disk:
-            out = _disk_fields(self.obj1, p)
-            return self._checked(p, out) if check else out
+            return _disk_fields(self.obj1, p), self._result(p, check)
         g1, g2 = self.geometries(p)
         R = rot_psi(p.psi)
         # 2x2 products unrolled (`mm`): under vmap they fuse with their neighbours
@@ -263,7 +287,7 @@ class ContactPair(eqx.Module):
         mid = mm(inv2(g2.metric), RAJ)
         last = mm(g1.torsion[None], AJ)[0] + mm(g2.torsion[None], RAJ)[0]
         out = jnp.concatenate([top, mid, last[None]], axis=0)
-        return self._checked(p, out) if check else out
+        return out, self._result(p, check)
 
     def velocity(
         self,
@@ -290,33 +314,34 @@ class ContactPair(eqx.Module):
         v = jnp.zeros_like(omega) if v is None else as_float(v)
         if v.shape != (3,):
             raise ValueError(f"velocity: `v` must have shape (3,), got {v.shape}.")
+        prefixes = _VELOCITY_PREFIXES + _PREFIX
+        return self._run(ContactPair._velocity, (p, omega, v), check, prefixes)
+
+    def _velocity(self, p: Config, omega: Array, v: Array, check: bool):
         dtype = jnp.result_type(p.coords, omega, v)
         omega, v = omega.astype(dtype), v.astype(dtype)
+        results = ()
         if check:
-            v = eqx.error_if(
-                v,
-                ~(jnp.all(jnp.isfinite(omega)) & jnp.all(jnp.isfinite(v))),
-                "velocity: `omega` and `v` must be finite, got NaN or inf.",
-            )
-            v = eqx.error_if(
-                v,
-                jnp.abs(v[2]) > 0,
-                "velocity: the normal slip v[2] must be 0: the bodies stay in contact.",
-            )
+            finite = jnp.all(jnp.isfinite(omega)) & jnp.all(jnp.isfinite(v))
+            tipping = (jnp.abs(omega[0]) > 0) if self.is_disk else False
+            results = (
+                RESULTS.where(finite, RESULTS.successful, RESULTS.nonfinite_input),
+                RESULTS.where(
+                    finite & (jnp.abs(v[2]) > 0),
+                    RESULTS.breaks_contact,
+                    RESULTS.successful,
+                ),
+                RESULTS.where(
+                    finite & tipping, RESULTS.breaks_contact, RESULTS.successful
+                ),
+            ) + self._result(p, check)
         if self.is_disk:
-            if check:
-                omega = eqx.error_if(
-                    omega,
-                    jnp.abs(omega[0]) > 0,
-                    "velocity: the disk stays upright, so omega[0] (tipping) must be "
-                    "0.",
-                )
             r = self.obj1.radius.astype(dtype)
             R = rot_psi(p.psi)
             du1 = -omega[1]
             du2 = R @ jnp.stack([-r * omega[1] + v[0], v[1]])
             out = jnp.concatenate([du1[None], du2, omega[2][None]])
-            return self._checked(p, out) if check else out
+            return out, results
         g1, g2 = self.geometries(p)
         R = rot_psi(p.psi)
         K2t = R @ g2.curvature @ R
@@ -326,7 +351,7 @@ class ContactPair(eqx.Module):
         du2 = inv2(g2.metric) @ R @ A @ (w + g1.curvature @ v[:2])
         dpsi = omega[2] + g1.torsion @ g1.metric @ du1 + g2.torsion @ g2.metric @ du2
         out = jnp.concatenate([du1, du2, dpsi[None]])
-        return self._checked(p, out) if check else out
+        return out, results
 
     # --------------------------------------------------------------------- poses
 
@@ -336,7 +361,12 @@ class ContactPair(eqx.Module):
         Only first derivatives of the charts enter (the same frames as
         `jr.geometry`), so differentiating the pose costs one order less than
         differentiating the forms."""
-        p = self.config(p)
+        return self._run(ContactPair._contact_frames, (self.config(p),), False, ())
+
+    def _contact_frames(self, p: Config, check: bool = False):
+        return self._frames(p), ()
+
+    def _frames(self, p: Config):
         f2 = self.obj2.frame(p.u2, p.chart2)
         if self.is_disk:
             c1, t, n = self.obj1.rim(p.u1[0])
@@ -349,16 +379,17 @@ class ContactPair(eqx.Module):
         """Relative pose of obj1 in obj2's frame (docs/math.md section 2), a (4, 4)
         homogeneous matrix mapping obj1 body coordinates to obj2 coordinates:
         `R12 = F2 Q(psi)^T F1^T`, `o12 = c2 - R12 c1`."""
-        p = self.config(p)
-        F1, c1, F2, c2 = self.contact_frames(p)
+        check = check and not self.is_disk
+        return self._run(ContactPair._pose, (self.config(p),), check, _PREFIX)
+
+    def _pose(self, p: Config, check: bool):
+        F1, c1, F2, c2 = self._frames(p)
         R12 = F2 @ q_psi(p.psi).T @ F1.T
         o12 = c2 - R12 @ c1
         top = jnp.concatenate([R12, o12[:, None]], axis=1)
         bottom = jnp.zeros((1, 4), R12.dtype).at[0, 3].set(1.0)
         out = jnp.concatenate([top, bottom], axis=0)
-        if check and not self.is_disk:
-            out = self._checked(p, out)
-        return out
+        return out, self._result(p, check)
 
     def config_from_pose(
         self, g: ArrayLike, charts: ArrayLike | None = None, *, tol: float | None = None
@@ -374,12 +405,25 @@ class ContactPair(eqx.Module):
             raise ValueError(
                 f"config_from_pose: `g` must have shape (4, 4), got {g.shape}."
             )
-        if _is_concrete(g) and not bool(jnp.all(jnp.isfinite(g))):
+        if _is_concrete(g) and not np.all(np.isfinite(np.asarray(g))):
             raise ValueError("config_from_pose: the pose `g` contains NaN or inf.")
+        if charts is not None:
+            charts = jnp.asarray(charts, jnp.int32)
+            if charts.shape != (2,):
+                raise ValueError(
+                    f"config_from_pose: `charts` must have shape (2,), got {charts.shape}."
+                )
+        if tol is None:
+            tol = 1e-8 if g.dtype == jnp.float64 else 1e-3
+        if not isinstance(tol, jax.core.Tracer):
+            tol = np.asarray(tol, g.dtype)  # an array: a new value does not retrace
+        prefix = ("config_from_pose: ",)
+        return self._run(ContactPair._config_from_pose, (g, charts, tol), True, prefix)
+
+    def _config_from_pose(self, g: Array, charts, tol, check: bool = True):
         if self.is_disk:
             return _disk_config_from_pose(self, g, charts)
         dtype = g.dtype
-        tol = (1e-8 if dtype == jnp.float64 else 1e-3) if tol is None else tol
         R12, o12 = g[:3, :3], g[:3, 3]
         obj1, obj2 = self.obj1, self.obj2
 
@@ -436,11 +480,6 @@ class ContactPair(eqx.Module):
             c1n, q1 = obj1.best_chart(q1, c1)
             c2n, q2 = obj2.best_chart(q2, c2)
         else:
-            charts = jnp.asarray(charts, jnp.int32)
-            if charts.shape != (2,):
-                raise ValueError(
-                    f"config_from_pose: `charts` must have shape (2,), got {charts.shape}."
-                )
             c1n, c2n = charts[0], charts[1]
             q1 = obj1.transition(q1, c1, c1n)
             q2 = obj2.transition(q2, c2, c2n)
@@ -449,14 +488,24 @@ class ContactPair(eqx.Module):
         # [x2 y2 n2] = R12 [x1 y1 n1] Q(psi) in obj2's frame.
         Qm = (R12 @ F1).T @ F2
         psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
-        res = eqx.error_if(
-            res,
-            ~(res <= tol),
-            "config_from_pose: the pose does not put the bodies in contact (no pair of "
-            "points with g f1(q1) = f2(q2) and opposite normals was found).",
-        )
-        coords = jnp.concatenate([q1, q2, psi[None]]) + 0 * res
-        return Config(coords, jnp.stack([c1n, c2n]))
+        result = RESULTS.where(res <= tol, RESULTS.successful, RESULTS.not_in_contact)
+        coords = jnp.concatenate([q1, q2, psi[None]])
+        return Config(coords, jnp.stack([c1n, c2n])), (result,)
+
+
+_PREFIX = ("ContactPair: ",)
+_VELOCITY_PREFIXES = (
+    "velocity: `omega` and `v` must be finite, got NaN or inf. ",
+    "velocity: ",
+    "velocity: the disk stays upright, so omega[0] (tipping) must be 0. ",
+)
+
+
+@eqx.filter_jit
+def _method_program(impl, pair, args, check):
+    """A `ContactPair` method (`impl`, static) as one compiled program, shared by
+    every pair of the same structure: `(out, results)`, raised by `_run` after."""
+    return impl(pair, *args, check=check)
 
 
 def _tilde(K2: Array, psi: Array) -> Array:
@@ -497,9 +546,6 @@ def _disk_config_from_pose(pair: ContactPair, g: Array, charts) -> Config:
     x1_world = R12 @ t
     psi = jnp.arctan2(-x1_world[1], x1_world[0])
     err = jnp.abs(point[2]) + jnp.abs(axle[2])
-    err = eqx.error_if(
-        err,
-        err > 1e-6,
-        "config_from_pose: the disk is not upright in contact with the plane.",
-    )
-    return Config(jnp.stack([u1, point[0], point[1], psi]) + 0 * err, (0, 0))
+    result = RESULTS.where(err > 1e-6, RESULTS.not_in_contact, RESULTS.successful)
+    coords = jnp.stack([u1, point[0], point[1], psi])
+    return Config(coords, jnp.zeros((2,), jnp.int32)), (result,)

@@ -9,12 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._contact import Config, ContactPair, as_config
-from ._curves import as_curve
+from ._curves import _check_user_curve, as_curve
 from ._custom_types import ChartIndex, ConfigCoords, Scalar
 from ._geometry import geometry_status
 from ._lift import lift, rechart
 from ._misc import as_float, det2, safe_norm
-from ._results import RESULTS, error_if, status_result
+from ._results import RESULTS, raise_if_failed, status_result
 from ._surface import AbstractSurface, _check_chart
 
 __all__ = ["HolonomyReport", "curvature_integral", "holonomy", "holonomy_report"]
@@ -52,17 +52,35 @@ def holonomy(
     **Example:** `jr.holonomy(jr.ContactPair(jr.Sphere(), jr.Plane()), p0, loop)`.
     """
     throw = lift_options.pop("throw", True)
+    p0, loop = _check_loop_args(pair, p0, loop, on)
+    dpsi, result = _holonomy_program(pair, p0, loop, on, lift_options)
+    return raise_if_failed(dpsi, result, "holonomy: ", throw)
+
+
+def _check_loop_args(pair, p0, loop, on):
+    """Trace-time checks of `holonomy`'s arguments (cheap: no tracing)."""
+    if not isinstance(pair, ContactPair):
+        raise TypeError(
+            f"holonomy: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
+        )
+    if on not in ("obj1", "obj2"):
+        raise ValueError(f'holonomy: `on` must be "obj1" or "obj2", got {on!r}.')
+    return as_config(p0, 5), as_curve(loop, check=False)
+
+
+@eqx.filter_jit
+def _holonomy_program(pair, p0, loop, on, lift_options):
+    """`holonomy` as one compiled program: `(delta psi or NaN, result)`."""
     dpsi, result, _, _ = _roll_loop(pair, p0, loop, on, lift_options)
-    if throw:
-        dpsi = error_if(dpsi, result != RESULTS.successful, result, "holonomy: ")
-    return jnp.where(result == RESULTS.successful, dpsi, jnp.nan)
+    return jnp.where(result == RESULTS.successful, dpsi, jnp.nan), result
 
 
 def _roll_loop(pair, p0, loop, on, lift_options):
     """The lift of a closed loop: `(delta psi, result, trajectory, final
     configuration in p0's charts)`, `result` `not_closed` for an open loop."""
     p0 = as_config(p0, 5)
-    loop = as_curve(loop)
+    loop = as_curve(loop, check=False)
+    lift_options = dict(lift_options)
     lift_options.setdefault("n_save", 1)
     traj = lift(pair, p0, loop, on, throw=False, **lift_options)
     end = rechart(pair, traj.final, p0.charts)
@@ -127,17 +145,31 @@ def holonomy_report(
     0.5)` on a plane, `delta_psi` and `gauss_bonnet` are both `-0.769171448`.
     """
     throw = lift_options.pop("throw", True)
-    p0 = as_config(p0, 5)
+    p0, loop = _check_loop_args(pair, p0, loop, on)
+    with_integral = on == "obj1" and pair.obj2.flat
+    if with_integral:
+        _check_chart(pair.obj1, p0.chart1)
+    report, integral_result = _report_program(pair, p0, loop, on, center, lift_options)
+    if with_integral:
+        # As `jr.curvature_integral`: a region that is not regular always raises.
+        raise_if_failed(report, integral_result, _INTEGRAL_PREFIX, True)
+    return raise_if_failed(report, report.result, "holonomy: ", throw)
+
+
+@eqx.filter_jit
+def _report_program(pair, p0, loop, on, center, lift_options):
+    """`holonomy_report` as one compiled program: `(report, result of the curvature integral)`."""
     dpsi, result, traj, end = _roll_loop(pair, p0, loop, on, lift_options)
-    if throw:
-        dpsi = error_if(dpsi, result != RESULTS.successful, result, "holonomy: ")
     ok = result == RESULTS.successful
     other_start, other_end = (p0.u2, end.u2) if on == "obj1" else (p0.u1, end.u1)
     integral = gauss_bonnet = None
+    integral_result = RESULTS.successful
     if on == "obj1" and pair.obj2.flat:
-        integral = curvature_integral(pair.obj1, loop, p0.chart1, center=center)
+        integral, integral_result = _curvature_integral(
+            pair.obj1, loop, p0.chart1, center
+        )
         gauss_bonnet = -integral
-    return HolonomyReport(
+    report = HolonomyReport(
         delta_psi=jnp.where(ok, dpsi, jnp.nan),
         trace_gap=safe_norm(other_end - other_start),
         rolled_length=traj.rolled_length,
@@ -145,6 +177,7 @@ def holonomy_report(
         gauss_bonnet=gauss_bonnet,
         result=result,
     )
+    return report, integral_result
 
 
 def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +220,21 @@ def curvature_integral(
             f"curvature_integral: expected a surface, got {type(surface).__name__}."
         )
     _check_chart(surface, chart)
-    loop = as_curve(loop)
+    loop = as_curve(loop, check=False)
+    out, res = _curvature_integral(surface, loop, chart, center, nodes, panels)
+    return raise_if_failed(out, res, _INTEGRAL_PREFIX, True)
+
+
+_INTEGRAL_PREFIX = (
+    "curvature_integral: at a quadrature node of the region swept from `center` "
+    "to the loop (the region must lie in one chart, regular throughout): "
+)
+
+
+@eqx.filter_jit
+def _curvature_integral(surface, loop, chart, center, nodes=24, panels=4):
+    """`curvature_integral` as one compiled program: `(integral, result)`."""
+    _check_user_curve(loop)
     dtype = as_float(loop(jnp.zeros(()))).dtype
     breaks = [0.0] + ([] if loop.jump_ts is None else list(loop.jump_ts)) + [1.0]
     edges = []
@@ -232,8 +279,4 @@ def curvature_integral(
         1,
         jnp.where(jnp.any(status == 2), 2, jnp.where(jnp.any(status == 3), 3, 0)),
     )
-    prefix = (
-        "curvature_integral: at a quadrature node of the region swept from `center` "
-        "to the loop (the region must lie in one chart, regular throughout): "
-    )
-    return error_if(out, code != 0, status_result(code), prefix)
+    return out, status_result(code)
