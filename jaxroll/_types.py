@@ -163,13 +163,19 @@ class Plan(eqx.Module):
     """A rolling path from `p0` to `pf` (the result of `jr.plan`).
 
     - `result`: a `jr.RESULTS` code; `status` reads it as "converged",
-      "unreachable" or "failed", `message` says why (for a batch from `jr.plan_many`:
+      "unreachable", "region_unreachable" (the contact point cannot stay in the
+      `region1=`/`region2=` of `jr.plan`) or "failed", `message` says why (for a batch from `jr.plan_many`:
       NumPy arrays of `str`, one per plan).
     - `error`: `config_error(pair, trajectory end, pf)` (chart-aware, psi mod 2 pi).
     - `trajectory`: the `jr.Trajectory` of the whole path, densely sampled.
     - `segments`: the curves used, in order, each a `Segment` with its role.
     - `length`: total rolled length (arc length of the contact curve on obj2).
     - `inputs`: the rolling inputs `(omega_x, omega_y)` along the trajectory.
+    - `knots`: plan times of the path's vertices (V,), None for a plan without
+      a path. A plan is timed by its rolled length: `trajectory.ts` is equally
+      spaced and each segment of the path takes the share of `[0, 1]` of its
+      rolled length (`length_time_axis`), so a segment of zero length takes no
+      time and `trajectory.omega` is per unit of that time.
     """
 
     result: RESULTS
@@ -184,12 +190,15 @@ class Plan(eqx.Module):
 
     @property
     def status(self) -> str | np.ndarray:
-        """ "converged", "unreachable" or "failed"; an array of them for a batch."""
+        """ "converged", "unreachable", "region_unreachable" or "failed"; an array
+        of them for a batch."""
         name = np.asarray(result_name(self.result))
         out = np.where(
             name == "successful",
             "converged",
-            np.where(name == "unreachable", "unreachable", "failed"),
+            np.where(
+                np.isin(name, ("unreachable", "region_unreachable")), name, "failed"
+            ),
         )
         return str(out) if out.ndim == 0 else out
 
@@ -288,6 +297,7 @@ def plan_record(plan: Plan) -> dict:
             "num_steps": int(np.asarray(tr.num_steps)),
         },
         "segments": [_segment_record(s) for s in plan.segments],
+        "knots": None if plan.knots is None else np.asarray(plan.knots).tolist(),
     }
 
 
@@ -304,7 +314,9 @@ def save_plan(plan: Plan, path: str | os.PathLike) -> None:
         arrays[f"trajectory/{k}"] = np.asarray(v)
     for i, s in enumerate(rec["segments"]):
         arrays[f"segment{i}/points"] = np.asarray(s["points"])
-    meta = {k: v for k, v in rec.items() if k != "trajectory"}
+    if rec["knots"] is not None:
+        arrays["knots"] = np.asarray(rec["knots"])
+    meta = {k: v for k, v in rec.items() if k not in ("trajectory", "knots")}
     meta["segments"] = [
         {k: v for k, v in s.items() if k != "points"} for s in rec["segments"]
     ]
@@ -351,6 +363,7 @@ def _from_record(rec: dict) -> Plan:
         length=jnp.asarray(rec["length"]),
         p0=Config(rec["p0"]["coords"], rec["p0"]["charts"]),
         pf=Config(rec["pf"]["coords"], rec["pf"]["charts"]),
+        knots=None if rec.get("knots") is None else jnp.asarray(rec["knots"]),
     )
 
 
@@ -372,6 +385,8 @@ def load_plan(path: str | os.PathLike) -> Plan:
                 for i, s in enumerate(meta["segments"]):
                     s["points"] = z[f"segment{i}/points"].tolist()
                 meta["trajectory"] = traj
+                if "knots" in z.files:
+                    meta["knots"] = z["knots"].tolist()
                 rec = meta
     except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
         raise ValueError(f"load_plan: cannot read {path!r}: {e}") from None

@@ -378,7 +378,7 @@ def _post(
     kept = eqx.tree_at(
         lambda p: p.segments,
         kept,
-        (Segment("shortened", Polyline(plan_vertices(kept)), "obj2"),),
+        (Segment("shortened", eqx.filter_vmap(Polyline)(plan_vertices(kept)), "obj2"),),
     )
     flag = jnp.asarray(take_np)
 
