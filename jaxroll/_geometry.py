@@ -14,7 +14,7 @@ from jaxtyping import Array
 from ._custom_types import ChartIndex, Coords
 from ._forms import Geometry
 from ._misc import eps
-from ._results import error_if, status_result
+from ._results import RESULTS, raise_if_failed, status_result
 from ._surface import AbstractSurface, _check_chart, _check_q
 
 
@@ -57,7 +57,8 @@ def geometry(
     - `surface`: any `jr.AbstractSurface`.
     - `q`: chart coordinates, shape (2,). Batch with `jax.vmap`.
     - `chart`: chart index (Python int or traced int).
-    - `check`: raise (under jit too, via `equinox.error_if`) if `q` is non-finite,
+    - `check`: raise (`jr.JaxrollError`, after the compiled program; under the
+      user's `jit` through equinox's in-program check) if `q` is non-finite,
       outside the chart's domain, or the chart is singular there.
 
     **Returns:** a `jr.Geometry` (docs/math.md section 1).
@@ -71,8 +72,14 @@ def geometry(
         )
     q = _check_q(q)
     _check_chart(surface, chart)
+    geom, result = _geometry_program(surface, q, chart, check)
+    return raise_if_failed(geom, result, "geometry: ", check)
+
+
+@eqx.filter_jit
+def _geometry_program(surface, q, chart, check: bool):
+    """`geometry` as one compiled program: `(Geometry, result)` (raised after)."""
     geom = surface.local_geometry(q, chart)
-    if check:
-        status = geometry_status(surface, q, chart, geom)
-        geom = error_if(geom, status != 0, status_result(status), "geometry: ")
-    return geom
+    if not check:
+        return geom, RESULTS.successful
+    return geom, status_result(geometry_status(surface, q, chart, geom))
