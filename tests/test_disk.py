@@ -134,3 +134,39 @@ def test_rolling_fields_are_rolls(disk):
     steer = jr.roll(disk, p0, jnp.array([0.0, 0.0, 1.0]), t1=h, n_save=2)
     np.testing.assert_allclose((drive.final_state - p0) / h, X[:, 0], atol=1e-4)
     np.testing.assert_allclose((steer.final_state - p0) / h, X[:, 1], atol=1e-12)
+
+
+def test_cli_roll_disk(tmp_path, capsys):
+    """`jaxroll roll` for the disk: a straight piece then a circle piece (drive 1,
+    steer 1 for 2 s, radius r a / b = 1), against the closed form."""
+    import json
+
+    from jaxroll import _cli
+
+    code = _cli.main(
+        [
+            "--no-cache",
+            "roll",
+            "--obj1",
+            "disk:radius=1",
+            "--p0",
+            "0,0,0,0",
+            "--omega",
+            "0,-1,0; 0,-1,1",
+            "--knots",
+            "0,1",
+            "--t1",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--no-picture",
+            "--json",
+        ]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    expected = [3.0, 1.0 + np.sin(2.0), np.cos(2.0) - 1.0, 2.0]
+    np.testing.assert_allclose(out["final_state"], expected, atol=1e-9)
+    np.testing.assert_allclose(out["length"], 3.0, atol=1e-9)
+    saved = json.loads((tmp_path / "roll.json").read_text())
+    assert np.asarray(saved["trajectory"]["states"]).shape == (201, 4)

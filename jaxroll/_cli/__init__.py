@@ -49,6 +49,7 @@ from ._demo import DEMO_P0 as DEMO_P0, DEMO_PF as DEMO_PF, cmd_demo
 from ._holonomy import cmd_holonomy
 from ._plan import cmd_plan
 from ._rank import cmd_rank
+from ._roll import add_roll_parser
 
 # ------------------------------------------------------------------ parser
 
@@ -204,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_common(plan)
     plan.set_defaults(func=cmd_plan)
+
+    add_roll_parser(sub, _add_common, _wrap, SURFACE_HELP)
 
     rank = sub.add_parser(
         "rank",
