@@ -211,16 +211,19 @@ def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
         )
         return sol.ys[-1]
 
-    def residual(t, args):
-        g = pair.pose(Config(flow(t), charts0), check=False)
+    def pose_gap(y):
+        g = pair.pose(Config(y, charts0), check=False)
         return (g - target)[:3].reshape(-1)
 
     sol = optx.least_squares(
-        residual,
+        lambda t, args: pose_gap(flow(t)),
         optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
         t0,
         max_steps=64,
         throw=False,
     )
     t = sol.value
-    return t, safe_norm(residual(t, None)), flow(t)
+    # One more flow for the closest point and its residual (not two: each flow is a
+    # whole diffrax solve in the program).
+    closest = flow(t)
+    return t, safe_norm(pose_gap(closest)), closest

@@ -1,0 +1,153 @@
+"""Programs compiled once and shared (issue 13): a second call with other surface
+parameters, another point or another `throw=` traces nothing new, and checks are
+result codes raised after the program returns.
+
+Tracing is counted with `jax.monitoring`'s `jaxpr_trace_duration` events (one per
+trace of a jitted function that missed JAX's tracing cache), which also counts the
+small eager programs of un-jitted glue code; the persistent compilation cache does
+not hide a retrace.
+"""
+
+import contextlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import FLOAT64
+
+import jaxroll as jr
+from jaxroll._brackets import _nested_frame, _second_order_frame
+from jaxroll._plan._search import equivalent_ball_candidates, middle_radius
+
+_TRACES: list[str] = []
+_ACTIVE = [False]
+
+
+def _listener(event, duration, **kwargs):
+    if _ACTIVE[0] and event.endswith("jaxpr_trace_duration"):
+        _TRACES.append(str(kwargs.get("fun_name", "?")))
+
+
+jax.monitoring.register_event_duration_secs_listener(_listener)
+
+
+@contextlib.contextmanager
+def traces():
+    """Collects the names of the functions traced inside the block."""
+    _TRACES.clear()
+    _ACTIVE[0] = True
+    try:
+        yield _TRACES
+    finally:
+        _ACTIVE[0] = False
+
+
+def test_trace_counter_counts():
+    # The counter itself: a new jitted function is traced once, then not again.
+    f = jax.jit(lambda x: jnp.sin(x) * 3.0)
+    with traces() as t:
+        f(jnp.ones(3))
+    assert len(t) >= 1
+    with traces() as t:
+        f(jnp.zeros(3))
+    assert t == []
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_second_order_frame_matches_nested(m):
+    # The degree <= 3 frame from one second-order jvp against the nested jvps of
+    # each degree (an independent route), values and cancellation scales.
+    rng = np.random.default_rng(m)
+    W = jnp.asarray(rng.normal(size=(m, 4, 4)))
+
+    def fields(p):
+        cols = [jnp.tanh(W[i] @ p) * p[i] + jnp.sin(p[(i + 1) % 4]) for i in range(m)]
+        return jnp.stack(cols, axis=1)
+
+    P = jnp.asarray(rng.normal(size=(6, 4)))
+    for depth in (1, 2, 3):
+        fast = jax.vmap(_second_order_frame(fields, m, depth))(P)
+        ref = jax.vmap(_nested_frame(fields, m, depth))(P)
+        for a, b in zip(fast, ref, strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-9 if FLOAT64 else 1e-4, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def ball_plane_gv():
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    return pair, jr.growth_vector(pair, jnp.array([0.1, 0.2, 0.3, 0.4, 0.5]))
+
+
+def test_growth_vector_one_program(ball_plane_gv):
+    pair, gv = ball_plane_gv
+    assert gv.growth == (2, 3, 5)
+    # Another radius, point, tolerance and throw=: the same program.
+    other = jr.ContactPair(jr.Sphere(2.5), jr.Plane())
+    with traces() as t:
+        gv2 = jr.growth_vector(
+            other, jnp.array([-0.3, 1.0, 0.2, -0.1, 2.0]), rtol=1e-6, throw=False
+        )
+    assert t == []
+    assert gv2.growth == (2, 3, 5)
+    assert gv2.result == jr.RESULTS.successful
+
+
+def test_growth_vector_checks_after_the_program(ball_plane_gv):
+    pair, _ = ball_plane_gv
+    bad = jnp.array([0.1, jnp.nan, 0.3, 0.4, 0.5])
+    with traces() as t:
+        gv = jr.growth_vector(pair, bad, throw=False)
+        with pytest.raises(jr.JaxrollError) as err:
+            jr.growth_vector(pair, bad)
+    # The check is a result code of the one program, not a second program.
+    assert t == []
+    assert jr.result_name(gv.result) == "nonfinite_input"
+    assert err.value.name == "nonfinite_input"
+
+
+def test_controllability_one_program():
+    rep = jr.controllability(jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)))
+    assert rep.verdict == "controllable" and rep.generic_growth == (2, 3, 5)
+    with traces() as t:
+        rep2 = jr.controllability(
+            jr.ContactPair(jr.Sphere(1.0), jr.Sphere(3.0)), seed=1
+        )
+    assert t == []
+    assert rep2.verdict == "controllable"
+
+
+def test_planner_stages_reuse_programs_across_axes():
+    pf = jr.Config(jnp.array([0.3, -1.0, 1.0, -0.5, -1.2]))
+    p0 = jr.Config(jnp.array([0.2, 0.5, 0.1, 0.4, 0.4]))
+    # A round ellipsoid of radius r: the middle radius is r (mean curvature 1/r).
+    pair = jr.ContactPair(jr.Ellipsoid(1.5, 1.5, 1.5), jr.Plane())
+    np.testing.assert_allclose(float(middle_radius(pair, p0, pf)), 1.5, rtol=1e-9)
+    radii = jnp.array([0.9, 1.1])
+    v = equivalent_ball_candidates(pair, p0, pf, radii)
+    other = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    radii2 = jnp.array([1.2, 1.4])
+    with traces() as t:
+        middle_radius(other, p0, pf)
+        v2 = equivalent_ball_candidates(other, p0, pf, radii2)
+    assert t == []
+    assert v.shape == v2.shape == (2, 22, 2)
+    assert np.all(np.isfinite(np.asarray(v2)))
+
+
+@pytest.mark.slow
+def test_ellipsoid_plan_second_axes_no_retrace():
+    rng = np.random.default_rng(5)
+    p0 = jnp.asarray(
+        np.concatenate(
+            [rng.uniform(-1, 1, 2) * [1.3, 3.0], rng.normal(0, 0.5, 2), [0.4]]
+        )
+    )
+    pf = jnp.asarray([0.3, -1.0, 1.0, -0.5, -1.2])
+    res = jr.plan(jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()), p0, pf)
+    assert res.status == "converged"
+    with traces() as t:
+        res2 = jr.plan(jr.ContactPair(jr.Ellipsoid(1.1, 0.9, 1.2), jr.Plane()), p0, pf)
+    assert t == []
+    assert res2.status == "converged" and float(res2.error) <= 1e-9
