@@ -112,3 +112,21 @@ def test_region_unreachable(fingertip):
     assert bad.result == jr.RESULTS.region_unreachable
     assert bad.status == "region_unreachable"
     assert "regions" in bad.message
+
+
+def test_cli_region_syntax():
+    from jaxroll._cli._common import CLIError
+    from jaxroll._cli._plan import parse_region
+
+    band = parse_region("box:chart=0,u=-0.6:0.6", "--region1")
+    s = jr.Sphere(1.0)
+    np.testing.assert_allclose(
+        float(band.margin(s, jnp.array([0.2, 2.5]), 0)), 0.4, atol=1e-6
+    )
+    ball = parse_region("ball:x=1,y=0,z=0,radius=0.5,metric=geodesic", "--region1")
+    np.testing.assert_allclose(
+        float(ball.margin(s, jnp.array([0.0, 0.0]), 0)), 0.5, atol=1e-6
+    )
+    for bad in ("box:u=1", "cube:u=1:2", "ball:u=1,radius=1", "box:w=0:1"):
+        with pytest.raises(CLIError, match="--region1"):
+            parse_region(bad, "--region1")

@@ -10,14 +10,11 @@ Every error is one line on stderr and a non-zero exit code (2: bad arguments or
 input files, 1: the computation failed, e.g. an unreachable target). Set
 `JAXROLL_DEBUG=1` for the full traceback.
 
-JAX's persistent compilation cache is on (in `$JAXROLL_CACHE_DIR`, default
-`~/.cache/jaxroll/jax`; `--no-cache` or `JAXROLL_CACHE_DIR=off` turns it off), so only
-the first run of a command pays for compilation. Programs with equinox's runtime
-checks (in every diffrax solve) are host callbacks, which that cache does not store;
-with `EQX_ON_ERROR=nan` in the environment (read when equinox is imported, so it
-cannot be set from here) they are stored too and warm runs start faster. The
-command does not rely on those checks raising: it validates its inputs and reads
-result codes.
+JAX's persistent compilation cache is on (`jr.enable_compilation_cache`: in
+`$JAXROLL_CACHE_DIR`, default `~/.cache/jaxroll/jax`; `--no-cache` or
+`JAXROLL_CACHE_DIR=off` turns it off), so only the first run of a command pays for
+compilation: jaxroll's programs hold no host callbacks (their checks are result
+codes, raised after the program returns), so the cache stores every one of them.
 
 One module per command (`_demo`, `_plan`, `_rank`, `_holonomy`, `_bench`), each
 parsing its arguments, calling the library and printing; `_common` holds what they
@@ -47,7 +44,7 @@ from ._common import (
 )
 from ._demo import DEMO_P0 as DEMO_P0, DEMO_PF as DEMO_PF, cmd_demo
 from ._holonomy import cmd_holonomy
-from ._plan import cmd_plan
+from ._plan import add_region_args, cmd_plan
 from ._rank import cmd_rank
 from ._roll import add_roll_parser
 
@@ -200,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--seed", type=int, help="seed of the random restarts")
     plan.add_argument("--restarts", type=int, help="candidates refined in parallel")
     plan.add_argument("--tol", type=float, help="accepted final error")
+    add_region_args(plan)
     plan.add_argument(
         "--gif", action="store_true", help="also write an animation (GIF)"
     )

@@ -16,6 +16,95 @@ from ._common import (
     spec_text,
 )
 
+# ------------------------------------------------------------------ regions
+
+REGION_HELP = (
+    "A region is 'box:chart=C,u=LO:HI,v=LO:HI' (a box in the chart coordinates of "
+    "chart C, default 0; a missing u or v, or an empty bound, is unbounded: "
+    "'box:u=-0.6:0.6' is the band |u| < 0.6 of the sphere's chart 0) or "
+    "'ball:u=U,v=V,chart=C,radius=R[,metric=geodesic]' / "
+    "'ball:x=X,y=Y,z=Z,radius=R' (the points within R of a centre given in chart "
+    "coordinates or as a point of the body; metric euclidean by default, geodesic "
+    "for a plane or a round sphere)."
+)
+
+
+def parse_region(text: str, flag: str):
+    """A `jr.ChartBox` or `jr.SurfaceBall` from the command line's region text."""
+    import jaxroll as jr
+
+    kind, _, rest = text.partition(":")
+    fields = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise CLIError(f"{flag}: expected key=value, got {item!r}. {REGION_HELP}")
+        fields[key.strip()] = value.strip()
+
+    def number(key, value):
+        try:
+            return float(value)
+        except ValueError:
+            raise CLIError(f"{flag}: {key}={value!r} is not a number.") from None
+
+    def chart():
+        try:
+            return int(fields.pop("chart", "0"))
+        except ValueError:
+            raise CLIError(f"{flag}: chart must be an int.") from None
+
+    try:
+        if kind == "box":
+            c = chart()
+            lo, hi = [-float("inf")] * 2, [float("inf")] * 2
+            for i, key in enumerate(("u", "v")):
+                if key in fields:
+                    a, colon, b = fields.pop(key).partition(":")
+                    if not colon:
+                        raise CLIError(f"{flag}: {key} must be LO:HI, e.g. -0.6:0.6.")
+                    lo[i] = number(key, a) if a else lo[i]
+                    hi[i] = number(key, b) if b else hi[i]
+            region = jr.ChartBox(c, lo, hi)
+        elif kind == "ball":
+            metric = fields.pop("metric", "euclidean")
+            if "radius" not in fields:
+                raise CLIError(f"{flag}: a ball needs radius=R. {REGION_HELP}")
+            radius = number("radius", fields.pop("radius"))
+            if {"x", "y", "z"} <= set(fields):
+                center = [number(k, fields.pop(k)) for k in ("x", "y", "z")]
+                region = jr.SurfaceBall(center, radius, metric)
+            elif {"u", "v"} <= set(fields):
+                c = chart()
+                center = [number(k, fields.pop(k)) for k in ("u", "v")]
+                region = jr.SurfaceBall(center, radius, metric, chart=c)
+            else:
+                raise CLIError(f"{flag}: a ball needs u,v or x,y,z. {REGION_HELP}")
+        else:
+            raise CLIError(f"{flag}: unknown region {kind!r}. {REGION_HELP}")
+    except (ValueError, TypeError) as e:
+        raise CLIError(f"{flag}: {e}") from None
+    if fields:
+        raise CLIError(f"{flag}: unknown keys {sorted(fields)}. {REGION_HELP}")
+    return region
+
+
+def add_region_args(plan) -> None:
+    """`jaxroll plan`'s --region1, --region2 and --shorten."""
+    plan.add_argument(
+        "--region1",
+        metavar="REGION",
+        help="region of obj1 the contact point must stay in. " + REGION_HELP,
+    )
+    plan.add_argument(
+        "--region2", metavar="REGION", help="region of obj2 (same syntax)"
+    )
+    plan.add_argument(
+        "--shorten",
+        action="store_true",
+        help="shorten the planned path (jr.shorten: same ends, shorter rolled length)",
+    )
+
+
 # ------------------------------------------------------------------ plans
 
 
@@ -216,6 +305,12 @@ def cmd_plan(args) -> int:
             options[key] = v
     if args.tol is not None:
         options["tol"] = args.tol
+    for key in ("region1", "region2"):
+        text = getattr(args, key, None) or data.get(key)
+        if text:
+            options[key] = parse_region(text, f"--{key}")
+    if getattr(args, "shorten", False) or data.get("shorten"):
+        options["objective"] = "length"
     name = args.name or data.get("name") or "plan"
     out = Path(args.out or data.get("out") or ".")
     return _run_plan(
