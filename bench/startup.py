@@ -241,12 +241,16 @@ def run_row(row: str, tree: Path, cache: Path, work: Path, n_lie: int) -> dict:
 def _commit(tree: Path) -> str:
     try:
         sha = subprocess.check_output(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=tree, text=True
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=tree,
+            text=True,
+            stderr=subprocess.DEVNULL,
         ).strip()
         dirty = subprocess.check_output(
             ["git", "status", "--porcelain", "--untracked-files=no"],
             cwd=tree,
             text=True,
+            stderr=subprocess.DEVNULL,
         ).strip()
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
@@ -390,6 +394,42 @@ def main(argv=None) -> int:
     raw: dict = {
         label: {row: {"empty": [], "warm": []} for row in rows} for label in labels
     }
+
+    def write(complete: bool) -> str:
+        """The JSON of every cell measured so far (after each row: an interrupted
+        run keeps what it measured)."""
+        results = {
+            label: {
+                row: {
+                    state: summarise(runs, row) for state, runs in cells.items() if runs
+                }
+                for row, cells in per.items()
+                if cells["empty"] or cells["warm"]
+            }
+            for label, per in raw.items()
+        }
+        table = markdown(results, labels)
+        out = {
+            "title": "Start-up latency: first and second call, empty and warm cache",
+            "complete": complete,
+            "machine": info,
+            "float": "float64",
+            "quick": args.quick,
+            "rounds": repeat,
+            "lie_frame_batch": n_lie,
+            "trees": {
+                label: {"path": str(p), "commit": _commit(p)} for label, p in trees
+            },
+            "rows": {row: ROWS[row][0] for row in rows},
+            "results": results,
+            "raw": raw,
+            "markdown": table,
+            "load_average_at_end": os.getloadavg(),
+        }
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=2))
+        return table
+
     with tempfile.TemporaryDirectory(prefix="jaxroll-startup-") as tmp:
         tmp = Path(tmp)
         for rnd in range(repeat):
@@ -409,35 +449,13 @@ def main(argv=None) -> int:
                             f"load {rec['load_before']:.2f}->{rec['load_after']:.2f}",
                             flush=True,
                         )
-    results = {
-        label: {
-            row: {state: summarise(raw[label][row][state], row) for state in cells}
-            for row, cells in per.items()
-        }
-        for label, per in raw.items()
-    }
-    table = markdown(results, labels)
-    out = {
-        "title": "Start-up latency: first and second call, empty and warm cache",
-        "machine": info,
-        "float": "float64",
-        "quick": args.quick,
-        "rounds": repeat,
-        "lie_frame_batch": n_lie,
-        "trees": {label: {"path": str(p), "commit": _commit(p)} for label, p in trees},
-        "rows": {row: ROWS[row][0] for row in rows},
-        "results": results,
-        "raw": raw,
-        "markdown": table,
-        "load_average_at_end": os.getloadavg(),
-    }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
+                    write(complete=False)
+    table = write(complete=True)
     print()
     print(table)
     print(
         f"\nload average at start {info['load_average_at_start']}, at end "
-        f"{out['load_average_at_end']}; wrote {args.out}"
+        f"{os.getloadavg()}; wrote {args.out}"
     )
     return 0
 
