@@ -497,14 +497,14 @@ def lift(
         raise TypeError(
             f"lift: `pair` must be a jr.ContactPair, got {type(pair).__name__}."
         )
-    if pair.is_disk:
-        raise ValueError(
-            "lift: jr.Disk pairs have no surface chart for obj1; lift curves for pairs "
-            "of surfaces (integrate pair.velocity with diffrax for the disk)."
-        )
     if on not in ("obj1", "obj2"):
         raise ValueError(f'lift: `on` must be "obj1" or "obj2", got {on!r}.')
-    p0 = as_config(p0, 5)
+    if pair.is_disk and on != "obj2":
+        raise ValueError(
+            "lift: jr.Disk pairs have no surface chart for obj1; a disk's lift follows "
+            'a curve on the plane (on="obj2"), or command it with jr.roll.'
+        )
+    p0 = as_config(p0, pair.dim)
     # The curve's output shape is checked when the program is traced (`_lift_program`),
     # not here: tracing it on every call would cost more than the compiled lift.
     curve = as_curve(curve, check=False)
@@ -545,6 +545,12 @@ def lift(
     # Dispatch point: a pair with an exact route (e.g. a rotation formulation) is
     # sent to it here, before the general program; its program must return the same
     # `Trajectory`, and `raise_if_failed` below applies to it as well.
+    if pair.is_disk:
+        from ._roll import disk_lift_program
+
+        tols = (_as_option(x, dtype) for x in (rtol, atol, curve_tol))
+        traj = disk_lift_program(pair, p0, curve, ts, *tols, max_steps)
+        return raise_if_failed(traj, traj.result, "lift: ", throw)
     if use_rotation_route(pair, route, stepsize_controller):
         program = rotation_program
     else:

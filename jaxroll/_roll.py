@@ -28,6 +28,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float
 
 from ._contact import Config, ContactPair, as_config
+from ._curves import _check_user_curve
 from ._custom_types import ArrayLikeOrSequence, ConfigCoords
 from ._lift import (
     _all_finite,
@@ -787,3 +788,110 @@ def roll_many(
         chunk,
     )
     return raise_if_failed(traj, traj.result, "roll_many: ", throw)
+
+
+# ------------------------------------------------------------ the disk's lift
+
+
+def _wrap(a):
+    """`a` in (-pi, pi]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2 * jnp.pi)
+
+
+@eqx.filter_jit
+def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
+    """The lift of a plane curve `u2(t)` for `jr.Disk` on the plane (`jr.lift`'s
+    route for the disk; Example 2.5): the disk rolls along the curve, its heading
+    along the tangent, forwards if `p0`'s heading is within 90 degrees of the
+    tangent at `t = 0`, else backwards, turning in place (a spin, the disk's
+    steering input) to align at the start and at each corner.
+
+    Closed form but for the arc length `s(t)` (diffrax, `s' = |u2'|`, the curve's
+    `jump_ts` as step ends): `u1 = u1^0 +- s / r`, `psi = -arg(+-u2')` continued
+    from `p0`'s heading (kept through pieces of zero speed). `omega` (N, 3) is
+    `(0, -u1', psi')` (drive and steering rates of the smooth pieces)."""
+    _check_user_curve(curve)
+    dtype = p0.coords.dtype
+    ts = jnp.asarray(ts, dtype)
+    r = pair.obj1.radius.astype(dtype)
+    finite = _all_finite((p0.coords, curve, pair))
+    u1_0, x0, psi0 = p0.coords[0], p0.coords[1:3], p0.coords[3]
+
+    def jet(t):
+        x, dx = jax.jvp(curve, (t,), (jnp.ones_like(t),))
+        _, ddx = jax.jvp(
+            lambda t: jax.jvp(curve, (t,), (jnp.ones_like(t),))[1],
+            (t,),
+            (jnp.ones_like(t),),
+        )
+        return x, dx, ddx
+
+    _, d0, _ = jet(jnp.zeros((), dtype))
+    heading0 = jnp.stack([jnp.cos(psi0), -jnp.sin(psi0)])
+    sigma = jnp.where(jnp.dot(heading0, d0) < 0, -1.0, 1.0).astype(dtype)
+    mismatch = ~(
+        safe_norm(curve(jnp.zeros((), dtype)) - x0) <= curve_tol * (1 + safe_norm(x0))
+    )
+
+    def speed(t, s, args):
+        return safe_norm(jet(t)[1])
+
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+    jumps = getattr(curve, "jump_ts", None)
+    if jumps is not None:
+        controller = diffrax.ClipStepSizeController(
+            controller, jump_ts=jnp.asarray(jumps, dtype)
+        )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(speed),
+        diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5(),
+        t0=0.0,
+        t1=1.0,
+        dt0=1.0 / 64,
+        y0=jnp.zeros((), dtype),
+        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        throw=False,
+    )
+    ts_all = jnp.concatenate([ts, jnp.ones((1,), dtype)])
+    x, dx, ddx = jax.vmap(jet)(ts_all)
+    v = safe_norm(dx)
+    moving = v > 0
+    raw = -jnp.arctan2(sigma * dx[:, 1], sigma * dx[:, 0])
+
+    def unwrap(prev, row):
+        raw_i, moving_i = row
+        psi = jnp.where(moving_i, prev + _wrap(raw_i - prev), prev)
+        return psi, psi
+
+    _, psi = jax.lax.scan(unwrap, psi0, (raw, moving))
+    s = sol.ys
+    u1 = u1_0 + sigma * s / r
+    states = jnp.concatenate([u1[:, None], x, psi[:, None]], axis=1)
+    vv = jnp.where(moving, v, 1.0)
+    dpsi = -(dx[:, 0] * ddx[:, 1] - dx[:, 1] * ddx[:, 0]) / vv**2
+    omega = jnp.stack(
+        [jnp.zeros_like(v), -sigma * v / r, jnp.where(moving, dpsi, 0.0)], axis=1
+    )
+    poses = jax.vmap(lambda c: pair.pose(Config(c), check=False))(states)
+
+    res = RESULTS.promote(sol.result)
+    res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
+    res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
+    nan = lambda a: jnp.where(finite, a, jnp.nan)
+    charts = jnp.zeros((ts_all.shape[0], 2), jnp.int32)
+    return Trajectory(
+        ts=ts,
+        states=nan(states[:-1]),
+        charts=charts[:-1],
+        poses=nan(poses[:-1]),
+        omega=nan(omega[:-1]),
+        length=nan(s[:-1]),
+        final_state=nan(states[-1]),
+        final_charts=charts[-1],
+        final_length=nan(s[-1]),
+        result=res,
+        num_steps=sol.stats["num_steps"],
+    )

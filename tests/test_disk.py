@@ -170,3 +170,36 @@ def test_cli_roll_disk(tmp_path, capsys):
     np.testing.assert_allclose(out["length"], 3.0, atol=1e-9)
     saved = json.loads((tmp_path / "roll.json").read_text())
     assert np.asarray(saved["trajectory"]["states"]).shape == (201, 4)
+
+
+def test_disk_lift_along_plane_curves(disk):
+    """`jr.lift` for the disk follows a plane curve: along a circle of radius R the
+    rim turns by `s / r` and the heading by the curve's tangent angle; the poses do
+    not slip; a square's corners are turns in place (u1 and the point stay)."""
+    R = 0.8
+    circle = jr.curves.Circle([0.0, R], R, phase=-jnp.pi / 2)  # from the origin
+    p0 = jnp.array([0.2, 0.0, 0.0, 0.1])  # heading within 90 deg of +x: forward
+    traj = jr.lift(disk, p0, circle, n_save=201)
+    t = np.asarray(traj.ts)
+    theta = 2 * np.pi * t  # tangent angle, from +x counter-clockwise
+    np.testing.assert_allclose(
+        traj.states[:, 0], 0.2 + 2 * np.pi * R * t / 0.7, atol=1e-9
+    )
+    np.testing.assert_allclose(traj.states[:, 3], -theta, atol=1e-9)
+    np.testing.assert_allclose(traj.final_length, 2 * np.pi * R, atol=1e-9)
+    assert jr.pose_check(disk, traj).max_slip < 1e-6
+    # steering rate psi' = -2 pi, drive -omega_y = u1' = 2 pi R / r
+    np.testing.assert_allclose(traj.omega[:, 2], -2 * np.pi, atol=1e-9)
+    np.testing.assert_allclose(-traj.omega[:, 1], 2 * np.pi * R / 0.7, atol=1e-9)
+
+    square = jr.curves.Polyline(jnp.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0.0]]))
+    p0 = jnp.array([0.0, 0.0, 0.0, jnp.pi])  # heading -x: rolls backwards
+    # (samples off the corners: the heading jumps there, and a stencil ending at a
+    # jump is not left out by pose_check)
+    sq = jr.lift(disk, p0, square, n_save=82)
+    np.testing.assert_allclose(sq.final_state[:3], [-4 / 0.7, 0.0, 0.0], atol=1e-9)
+    # three left turns of the path, and the heading continued from pi
+    np.testing.assert_allclose(sq.final_state[3], np.pi - 3 * np.pi / 2, atol=1e-9)
+    assert jr.pose_check(disk, sq, square.jump_ts).max_slip < 1e-6
+    bad = jr.lift(disk, jnp.array([0.0, 0.5, 0.0, 0.0]), square, n_save=3, throw=False)
+    assert jr.result_name(bad.result) == "curve_mismatch"

@@ -608,7 +608,9 @@ def test_pose_check_needs_a_finite_trajectory():
             r"curve must return chart coordinates of shape \(2,\), got \(3,\)",
         ),
         (
-            lambda: jr.lift(jr.ContactPair(jr.Disk(), jr.Plane()), jnp.zeros(4), LINE),
+            lambda: jr.lift(
+                jr.ContactPair(jr.Disk(), jr.Plane()), jnp.zeros(4), LINE, on="obj1"
+            ),
             ValueError,
             "jr.Disk pairs have no surface chart",
         ),
