@@ -9,10 +9,12 @@ normal.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from ._contact import Config, ContactPair, as_config
 from ._misc import safe_norm
+from ._results import RESULTS, raise_if_failed
 
 
 class PoseCheck(eqx.Module):
@@ -84,29 +86,36 @@ def pose_check(
             f"(N, 4, 4), got {ts.shape} and {g.shape}. Lift with more save times "
             "(`n_save=` or `ts=`)."
         )
+    if corners is not None and not eqx.is_array(corners):
+        corners = np.asarray(corners, np.float64)  # an array: new values, no retrace
+    check, nonfinite, not_increasing = _pose_check_program(
+        pair, ts, g, trajectory.states, trajectory.charts, corners, half
+    )
+    check = raise_if_failed(
+        check,
+        nonfinite,
+        "pose_check: the trajectory contains NaN or inf (a failed lift? see "
+        "`trajectory.result`). ",
+    )
+    return raise_if_failed(check, not_increasing, "pose_check: ")
+
+
+@eqx.filter_jit
+def _pose_check_program(pair, ts, g, states, charts, corners, half):
+    """`pose_check` as one compiled program: the `PoseCheck` and two results
+    (`nonfinite_input`, `ts_not_increasing`), raised after it returns."""
+    n = ts.shape[0]
     finite = (
         jnp.all(jnp.isfinite(ts))
         & jnp.all(jnp.isfinite(g))
-        & jnp.all(jnp.isfinite(trajectory.states))
+        & jnp.all(jnp.isfinite(states))
     )
     distinct = jnp.all(jnp.diff(ts) > 0)
-    g = eqx.error_if(
-        g,
-        ~finite,
-        "pose_check: the trajectory contains NaN or inf (a failed lift? see "
-        "`trajectory.result`).",
-    )
-    g = eqx.error_if(
-        g,
-        finite & ~distinct,
-        "pose_check: the save times `ts` must be strictly increasing (finite "
-        "differences divide by their spacing).",
-    )
 
     def frames(state, charts):
         return pair.contact_frames(Config(state, charts))
 
-    F1, c1, F2, c2 = jax.vmap(frames)(trajectory.states, trajectory.charts)
+    F1, c1, F2, c2 = jax.vmap(frames)(states, charts)
     m = n - 2 * half
     w = _stencil_weights(ts, half)  # (M, width)
     idx = jnp.arange(m)[:, None] + jnp.arange(2 * half + 1)[None, :]
@@ -132,7 +141,11 @@ def pose_check(
         straddle = (lo[:, None] < c[None, :]) & (c[None, :] < hi[:, None])
         keep = ~jnp.any(straddle, axis=1)
         slip, spin = jnp.where(keep, slip, 0.0), jnp.where(keep, spin, 0.0)
-    return PoseCheck(slip=slip, spin=spin, speed=speed)
+    nonfinite = RESULTS.where(finite, RESULTS.successful, RESULTS.nonfinite_input)
+    not_increasing = RESULTS.where(
+        finite & ~distinct, RESULTS.ts_not_increasing, RESULTS.successful
+    )
+    return PoseCheck(slip=slip, spin=spin, speed=speed), nonfinite, not_increasing
 
 
 def rotation_angle(Ra: Array, Rb: Array) -> Array:
