@@ -62,7 +62,7 @@ def main(argv=None) -> dict:
             f"  {s.role:8s} polygon closed on the plane: {np.allclose(v[0], v[-1])}"
             f"{'' if moved else ' (unused: a null polygon)'}"
         )
-    chk = jr.pose_check(pair, plan.trajectory, corners=np.linspace(0, 1, 22)[1:-1])
+    chk = jr.pose_check(pair, plan.trajectory, corners=plan.corner_ts)
     print(
         f"  no slip: {float(chk.max_slip):.1e}, no spin: {float(chk.max_spin):.1e} "
         "(relative, from finite differences of the poses)"

@@ -22,18 +22,17 @@ pytestmark = pytest.mark.skipif(not FLOAT64, reason="planning tolerances are flo
 
 BALL = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 LIFT = eqx.filter_jit(jr.lift)
-CORNERS = np.linspace(0, 1, 22)[1:-1]  # knots of a ball plan's 22-vertex polyline
 
 
 @jax.jit
-def end_pose_errors(trajectories, p0s, pfs):
-    def one(tr, p0, pf):
+def end_pose_errors(trajectories, p0s, pfs, corners):
+    def one(tr, p0, pf, c):
         a = jnp.max(jnp.abs(tr.poses[0] - BALL.pose(p0, check=False)))
         b = jnp.max(jnp.abs(tr.poses[-1] - BALL.pose(pf, check=False)))
-        chk = jr.pose_check(BALL, tr, CORNERS)
+        chk = jr.pose_check(BALL, tr, c)
         return a, b, chk.max_slip, chk.max_spin
 
-    return jax.vmap(one)(trajectories, p0s, pfs)
+    return jax.vmap(one)(trajectories, p0s, pfs, corners)
 
 
 def random_configs(seed, n, u1_box=(1.3, 3.0), u2_scale=1.0):
@@ -94,7 +93,9 @@ def test_ball_100_random_plans(ball_batch):
     err = np.asarray(plans.error)
     assert err.max() <= 1e-9
     # independent of the plan's own bookkeeping: start and end poses, and physics
-    start, end, slip, spin = end_pose_errors(plans.trajectory, p0s, pfs)
+    start, end, slip, spin = end_pose_errors(
+        plans.trajectory, p0s, pfs, jnp.asarray(plans.corner_ts)
+    )
     assert float(start.max()) < 1e-12
     assert float(end.max()) < 1e-8
     assert float(slip.max()) < 2e-4
