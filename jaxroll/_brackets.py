@@ -37,13 +37,21 @@ class LieBracket(eqx.Module):
         p = as_float(p)
         X = lambda q: self.X(q, *args)
         Y = lambda q: self.Y(q, *args)
-        x, y = X(p), Y(p)
-        if x.shape != p.shape or y.shape != p.shape:
+        # Three evaluations, not four: Y(p) is the primal of Y's jvp (nested
+        # brackets multiply the saving, in tracing and in the program's size).
+        x = X(p)
+        self._check(p, x, "X")
+        y, dy_x = jax.jvp(Y, (p,), (x,))
+        self._check(p, y, "Y")
+        return dy_x - jax.jvp(X, (p,), (y,))[1]
+
+    @staticmethod
+    def _check(p, v, name):
+        if v.shape != p.shape:
             raise ValueError(
                 "lie_bracket: both vector fields must return a tangent vector of the "
-                f"point's shape {p.shape}, got {x.shape} and {y.shape}."
+                f"point's shape {p.shape}, got {v.shape} from {name}."
             )
-        return jax.jvp(Y, (p,), (x,))[1] - jax.jvp(X, (p,), (y,))[1]
 
 
 def lie_bracket(X: Callable, Y: Callable) -> LieBracket:
