@@ -203,3 +203,19 @@ def test_disk_lift_along_plane_curves(disk):
     assert jr.pose_check(disk, sq, square.jump_ts).max_slip < 1e-6
     bad = jr.lift(disk, jnp.array([0.0, 0.5, 0.0, 0.0]), square, n_save=3, throw=False)
     assert jr.result_name(bad.result) == "curve_mismatch"
+
+
+def test_example_disk_plan():
+    """examples/disk_plan.py at --small."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "disk_plan.py"
+    spec = importlib.util.spec_from_file_location("example_disk_plan", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.main(["--small"])
+    assert out["growth"] == (2, 3, 4)
+    assert out["status"] == "converged" and out["error"] < 1e-9
+    assert out["slip"] < 1e-5
+    np.testing.assert_allclose(out["rim"], 4 * np.pi, atol=1e-9)

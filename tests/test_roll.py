@@ -240,3 +240,19 @@ def test_roll_many_matches_loop_and_isolates_failures(ball_plane):
         np.testing.assert_allclose(many.states[i], one.states, atol=1e-12)
     with pytest.raises(jr.JaxrollError, match="batch element 1"):
         jr.roll_many(ball_plane, p0, omegas, vs, n_save=5)
+
+
+def test_example_roll_commanded():
+    """examples/roll_commanded.py at --small: the commands come back from the
+    poses, and the ball's contact point passed through a chart change."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "roll_commanded.py"
+    spec = importlib.util.spec_from_file_location("example_roll_commanded", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.main(["--small"])
+    assert out["result"] == "successful"
+    assert out["omega_error"] < 1e-6 and out["slip_error"] < 1e-6
+    assert out["charts"] == [0, 1]
