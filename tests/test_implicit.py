@@ -129,17 +129,18 @@ def test_jet_and_frame_match_autodiff(surf):
             surf.frame(q, chart).frame, surf.local_geometry(q, chart).frame, atol=TOL
         )
         # a traced chart dispatches to the same geometry
-        traced = jax.jit(surf.local_geometry)(q, jnp.asarray(chart))
+        traced = jax.jit(lambda q, c: surf.local_geometry(q, c))(q, jnp.asarray(chart))
         np.testing.assert_allclose(
             traced.curvature, surf.local_geometry(q, chart).curvature, atol=TOL
         )
 
 
 def _sympy_curvatures(a, b, c, e1, e2):
-    """(F, K, H) as numpy functions of (x, y, z) > 0 for the superquadric's
-    inside-outside function: K = -det[[Hess F, grad F], [grad F^T, 0]] / |grad F|^4,
-    and H (positive on convex bodies, outward normal) = (|g|^2 tr Hess F - g^T
-    Hess F g) / (2 |g|^3) (Goldman 2005)."""
+    """A function `(x, y, z) > 0 -> (F, K, H)` for the superquadric's inside-outside
+    function: sympy differentiates F symbolically, and the curvatures of the level set
+    are K = -det[[Hess F, grad F], [grad F^T, 0]] / |grad F|^4 and H (positive on
+    convex bodies, outward normal) = (|g|^2 tr Hess F - g^T Hess F g) / (2 |g|^3)
+    (Goldman 2005)."""
     x, y, z = sp.symbols("x y z", positive=True)
     e1, e2 = sp.nsimplify(e1), sp.nsimplify(e2)
     F = (
@@ -148,13 +149,19 @@ def _sympy_curvatures(a, b, c, e1, e2):
         - 1
     )
     X = sp.Matrix([x, y, z])
-    g = sp.Matrix([F]).jacobian(X).T
-    Hs = sp.hessian(F, X)
-    bordered = Hs.row_join(g).col_join(g.T.row_join(sp.zeros(1, 1)))
-    g2 = (g.T * g)[0]
-    K = -bordered.det() / g2**2
-    H = (g2 * Hs.trace() - (g.T * Hs * g)[0]) / (2 * g2 ** sp.Rational(3, 2))
-    return tuple(sp.lambdify((x, y, z), expr, "numpy") for expr in (F, K, H))
+    grad = sp.Matrix([F]).jacobian(X)
+    fns = sp.lambdify((x, y, z), (F, grad, sp.hessian(F, X)), "numpy")
+
+    def curvatures(p):
+        f, g, Hs = (np.asarray(v, float) for v in fns(*p))
+        g = g.reshape(3)
+        bordered = np.block([[Hs, g[:, None]], [g[None, :], np.zeros((1, 1))]])
+        g2 = g @ g
+        K = -np.linalg.det(bordered) / g2**2
+        H = (g2 * np.trace(Hs) - g @ Hs @ g) / (2 * g2**1.5)
+        return f, K, H
+
+    return curvatures
 
 
 @pytest.mark.parametrize(
@@ -165,7 +172,7 @@ def _sympy_curvatures(a, b, c, e1, e2):
 def test_superquadric_curvatures_against_sympy(exps):
     a, b, c = 1.0, 0.8, 0.6
     surf = jr.Superquadric(a, b, c, *exps)
-    F, K, H = _sympy_curvatures(
+    curvatures = _sympy_curvatures(
         sp.Rational(1), sp.Rational(4, 5), sp.Rational(3, 5), *exps
     )
     # points off the coordinate planes, in the positive octant, from several charts
@@ -174,15 +181,13 @@ def test_superquadric_curvatures_against_sympy(exps):
     w = jnp.asarray(w / np.linalg.norm(w, axis=1, keepdims=True))
     x = jax.vmap(surf.project)(w)
     chart, q = jax.vmap(surf.locate)(x)
+    assert len(set(np.asarray(chart).tolist())) >= 2
     geom = jax.vmap(surf.local_geometry)(q, chart)
-    pts = np.asarray(geom.point)
-    np.testing.assert_allclose(F(*pts.T), 0.0, atol=TOL)  # on the surface
-    np.testing.assert_allclose(
-        geom.gaussian_curvature, K(*pts.T), rtol=1e-8 if FLOAT64 else 1e-2
-    )
-    np.testing.assert_allclose(
-        geom.mean_curvature, H(*pts.T), rtol=1e-8 if FLOAT64 else 1e-2
-    )
+    F, K, H = np.asarray([curvatures(p) for p in np.asarray(geom.point)]).T
+    rtol = 1e-8 if FLOAT64 else 1e-2
+    np.testing.assert_allclose(F, 0.0, atol=TOL)  # on the surface
+    np.testing.assert_allclose(geom.gaussian_curvature, K, rtol=rtol)
+    np.testing.assert_allclose(geom.mean_curvature, H, rtol=rtol)
 
 
 def test_vmap_matches_loop_and_float32():
