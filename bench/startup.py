@@ -313,6 +313,31 @@ def summarise(runs: list[dict], row: str) -> dict:
     return out
 
 
+def flat_rows(results: dict, several_trees: bool) -> list[dict]:
+    """One row per (tree, row, cache state): the layout bench/make_table.py reads
+    (`jaxroll demo` rows carry `command` and `wall_s` for the README's start-up
+    block)."""
+    out = []
+    for row, (name, kind) in ROWS.items():
+        for label, per in results.items():
+            for state, cell in per.get(row, {}).items():
+                cache = f"{state}, {label}" if several_trees else state
+                r = {"command": name.strip("`") if kind == "cli" else name}
+                r.update(tree=label, cache=cache)
+                for call in ("first", "second", "new_curve"):
+                    if call in cell:
+                        r[f"{call}_s"] = cell[call]["wall_s"]
+                        r[f"{call}_cpu_s"] = cell[call]["cpu_s"]
+                if kind == "cli":
+                    r["wall_s"] = cell["process_wall_s"]
+                if "configs_per_s" in cell:
+                    r["configs_per_s"] = cell["configs_per_s"]
+                r["process_s"] = cell["process_wall_s"]
+                r["load"] = cell["load"][-1]
+                out.append(r)
+    return out
+
+
 def _fmt(cell: dict | None) -> str:
     if not cell or cell.get("wall_s") is None:
         return ""
@@ -421,7 +446,12 @@ def main(argv=None) -> int:
                 label: {"path": str(p), "commit": _commit(p)} for label, p in trees
             },
             "rows": {row: ROWS[row][0] for row in rows},
-            "results": results,
+            "git": trees[-1][0] if len(trees) == 1 else None,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            # flat rows (bench/make_table.py's layout); "cells" holds them by tree,
+            # row and cache state
+            "results": flat_rows(results, len(labels) > 1),
+            "cells": results,
             "raw": raw,
             "markdown": table,
             "load_average_at_end": os.getloadavg(),
