@@ -130,3 +130,19 @@ def test_cli_region_syntax():
     for bad in ("box:u=1", "cube:u=1:2", "ball:u=1,radius=1", "box:w=0:1"):
         with pytest.raises(CLIError, match="--region1"):
             parse_region(bad, "--region1")
+
+
+@pytest.mark.skipif(not FLOAT64, reason="plans to 1e-9 need float64")
+def test_fingertip_example(fingertip):
+    """examples/fingertip.py --small (the same plans as above: compiled once)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "fingertip.py"
+    spec = importlib.util.spec_from_file_location("example_fingertip", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.main(["--small"])
+    assert out["status"] == "converged" and out["error"] <= 1e-9
+    assert out["max_latitude"] < 0.6 < out["plain_max_latitude"]
+    assert out["slip"] < 2e-4 and out["spin"] < 2e-4
