@@ -43,6 +43,8 @@ def test_every_example_is_tested():
         "tour",
         "superquadric",  # smoke-run in tests/test_implicit.py
         "fingertip",  # smoke-run in tests/test_region.py
+        "roll_commanded",  # smoke-run in tests/test_roll.py
+        "disk_plan",  # smoke-run in tests/test_disk.py
     }
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
