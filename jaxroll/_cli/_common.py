@@ -28,31 +28,31 @@ class CLIError(Exception):
 
 
 def cache_dir() -> str | None:
-    """Where the CLI keeps JAX's persistent compilation cache (None: off)."""
+    """Where the CLI keeps JAX's persistent compilation cache (None: off): the
+    folder of `jr.enable_compilation_cache()`, unless `$JAXROLL_CACHE_DIR` is `off`
+    (or `0`, `none`, `no`, empty)."""
+    from .._cache import default_cache_dir
+
     env = os.environ.get("JAXROLL_CACHE_DIR")
-    if env is not None:
-        return None if env.strip().lower() in ("", "0", "off", "none", "no") else env
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
-        os.path.expanduser("~"), ".cache"
-    )
-    return os.path.join(base, "jaxroll", "jax")
+    if env is not None and env.strip().lower() in ("", "0", "off", "none", "no"):
+        return None
+    return default_cache_dir()
 
 
 def configure_jax(use_cache: bool = True) -> None:
-    """float64, and JAX's persistent compilation cache (what a library user can do
-    too: see the README)."""
+    """float64, and JAX's persistent compilation cache through
+    `jr.enable_compilation_cache` (what a library user does too: see the README)."""
     import jax
+
+    from .._cache import enable_compilation_cache
 
     jax.config.update("jax_enable_x64", True)
     directory = cache_dir() if use_cache else None
     if directory is not None:
         try:
-            os.makedirs(directory, exist_ok=True)
+            enable_compilation_cache(directory)
         except OSError:
             return  # a read-only home: run without the cache
-        jax.config.update("jax_compilation_cache_dir", directory)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def _say(msg: str = "", *, quiet: bool = False) -> None:
