@@ -6,7 +6,7 @@ Ball on plane: batched (`jr.plan_many`, one vmapped program) and one at a time
 compile time is reported separately. Success rate (error <= 1e-9 for the ball,
 1e-8 for the others) and the error distribution. Writes bench/results/plan.json.
 
-    python bench/bench_plan.py [--quick]
+    python bench/bench_plan.py [--quick] [--shortening-only [--n-ellipsoid N]]
 """
 
 import argparse
@@ -122,12 +122,100 @@ def bench_general(name, pair, n, u2_scale, tol):
     }
 
 
+def bench_shorten(name, pair, n, u2_scale, batched):
+    """`jr.shorten` on `n` random plans: rolled length after / before (median and
+    worst ratio), the share that reach the target to 1e-9, and the time per plan
+    (after compile: the first plan's time is reported separately)."""
+    p0s, pfs = configs(11, n, u2_scale), configs(12, n, u2_scale)
+    if batched:
+        plans = jr.plan_many(pair, p0s, pfs)
+        t = time.perf_counter()
+        short = jr.shorten(pair, plans)
+        short.error.block_until_ready()
+        total = time.perf_counter() - t
+        before, after = np.asarray(plans.length), np.asarray(short.length)
+        ok = np.asarray(short.result._value == 0) & (np.asarray(short.error) <= 1e-9)
+        timing = {"batched_s_with_compile": total}
+    else:
+        before, after, ok, times = [], [], [], []
+        for i in range(n):
+            res = jr.plan(pair, p0s[i], pfs[i])
+            t = time.perf_counter()
+            short = jr.shorten(pair, res)
+            float(short.error)
+            times.append(time.perf_counter() - t)
+            before.append(float(res.length))
+            after.append(float(short.length))
+            ok.append(short.status == "converged" and float(short.error) <= 1e-9)
+        before, after, ok = np.array(before), np.array(after), np.array(ok)
+        timing = {
+            "first_shorten_s_with_compile": times[0],
+            "shorten_median_s": float(np.median(times[1:] or times)),
+        }
+    ratio = after / before
+    return {
+        "pair": name,
+        "n": n,
+        "length_before_median": float(np.median(before)),
+        "length_after_median": float(np.median(after)),
+        "ratio_median": float(np.median(ratio)),
+        "ratio_worst": float(np.max(ratio)),
+        "reach_1e-9_rate": float(np.mean(ok)),
+        "load_average_at_end": os.getloadavg()[0],
+        **timing,
+    }
+
+
+def shortening_rows(quick, n_ball, n_ellipsoid):
+    ball = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    ell = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    rows = [bench_shorten("unit ball on plane", ball, n_ball, 1.0, True)]
+    if n_ellipsoid:
+        rows.append(
+            bench_shorten(
+                "ellipsoid(1, 0.8, 1.3) on plane", ell, n_ellipsoid, 0.5, False
+            )
+        )
+    print(
+        f"{'shortened':34s} {'n':>4s} {'median ratio':>13s} {'worst':>7s} {'reach':>7s}"
+    )
+    for r in rows:
+        print(
+            f"{r['pair']:34s} {r['n']:4d} {r['ratio_median']:13.3f} "
+            f"{r['ratio_worst']:7.3f} {r['reach_1e-9_rate']:7.1%}"
+        )
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
     ap.add_argument("--n", type=int, default=20, help="plans per general pair")
+    ap.add_argument(
+        "--shortening-only",
+        action="store_true",
+        help="only the jr.shorten rows (100 ball-plane, 20 ellipsoid-plane plans; "
+        "--quick: 8 and 0), merged into bench/results/plan.json",
+    )
+    ap.add_argument(
+        "--n-ellipsoid", type=int, default=None, help="ellipsoid plans shortened"
+    )
     args = ap.parse_args(argv)
     q = args.quick
+    n_ell = args.n_ellipsoid if args.n_ellipsoid is not None else (0 if q else 20)
+    if args.shortening_only:
+        rows = shortening_rows(q, 8 if q else 100, n_ell)
+        path = os.path.join(HERE, "results", "plan.json")
+        if not q:
+            try:
+                with open(path) as f:
+                    out = json.load(f)
+            except (OSError, json.JSONDecodeError):
+                out = {"machine": machine(), "float": "float64", "results": []}
+            out["shortening"] = {"machine": machine(), "rows": rows}
+            with open(path, "w") as f:
+                json.dump(out, f, indent=2)
+        return 0
     n_general = 2 if q else args.n
     out = {"machine": machine(), "float": "float64", "results": []}
     out["results"].append(bench_ball(16 if q else 256, 3 if q else 10, 2 if q else 5))
