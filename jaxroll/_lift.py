@@ -433,7 +433,10 @@ def lift(
 
     **Arguments:**
 
-    - `pair`: a `jr.ContactPair` of two surfaces.
+    - `pair`: a `jr.ContactPair` of two surfaces, or `jr.Disk` on the plane (a
+      curve on the plane, `on="obj2"`, p0 of shape (4,): the disk heads along the
+      tangent and turns in place at the start and at corners; see
+      `jaxroll._roll.disk_lift_program`).
     - `p0`: the start configuration, a `jr.Config` or a length-5 array (charts (0, 0)).
     - `curve`: a `jr.curves` curve, or any jit-able callable `t -> q(t)` on `[0, 1]`
       (shape (2,)). It is given in **the chart coordinates of the body it lies on, in

@@ -256,3 +256,22 @@ def test_example_roll_commanded():
     assert out["result"] == "successful"
     assert out["omega_error"] < 1e-6 and out["slip_error"] < 1e-6
     assert out["charts"] == [0, 1]
+
+
+def test_float32_matches_float64(ball_plane):
+    """In float32 (Tsit5, tolerances 1e-5 by default) the roll agrees with float64
+    to float32's accuracy, and stays in float32."""
+    p0 = np.array([0.1, 0.2, 0.0, 0.0, 0.3])
+    w = np.array([0.3, -0.2, 0.5])
+    v = np.array([0.1, 0.25])
+    t32 = jr.roll(
+        ball_plane,
+        jnp.asarray(p0, jnp.float32),
+        jnp.asarray(w, jnp.float32),
+        jnp.asarray(v, jnp.float32),
+        n_save=3,
+    )
+    t64 = jr.roll(ball_plane, jnp.asarray(p0), jnp.asarray(w), jnp.asarray(v), n_save=3)
+    assert t32.final_state.dtype == jnp.float32 and t32.poses.dtype == jnp.float32
+    np.testing.assert_allclose(t32.final_state, t64.final_state, atol=1e-4)
+    np.testing.assert_allclose(t32.poses, t64.poses, atol=1e-4)

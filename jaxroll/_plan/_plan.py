@@ -534,7 +534,8 @@ def default_planner(pair: ContactPair, **options) -> AbstractPlanner:
     - `jr.BallPlanePlanner` if `pair.obj2.flat` and `pair.obj1.sphere_radius` is
       not None (Algorithm 4.1 exactly);
     - `jr.ConvexPlanePlanner` if `pair.obj2.flat` and `pair.obj1.strictly_convex`;
-    - `jr.ShootingPlanner` otherwise.
+    - `jr.ShootingPlanner` otherwise;
+    - `jr.DiskPlanePlanner` for `jr.Disk` on the plane.
 
     `options` (`seed`, `restarts`, `n_vertices`, `rtol`, `atol`, `tol`, `n_save`,
     `max_steps`) set the planner's fields; those it has no field for (`seed` for
