@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import raises_structure
 from matplotlib.path import Path
 
 import jaxroll as jr
@@ -132,7 +133,7 @@ def test_plane_has_no_curvature():
     assert (
         abs(float(eqx.filter_jit(jr.curvature_integral)(jr.Plane(), loop, 0))) < 1e-14
     )
-    with pytest.raises(TypeError, match="expected a surface"):
+    with raises_structure(TypeError, match="expected a surface"):
         jr.curvature_integral(loop, loop)
 
 
