@@ -353,6 +353,11 @@ def _post(
     plan is re-optimised only where it leaves a region)."""
     region1 = check_region(region1, "region1")
     region2 = check_region(region2, "region2")
+    if pair.is_disk:
+        raise ValueError(
+            "shorten: regions and shortening are for pairs of surfaces; jr.Disk "
+            "plans are already short (turn, roll straight, one circle, turn)."
+        )
     if not plan.segments:
         return plan
     steps, lr, options = _settings(
