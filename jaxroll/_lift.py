@@ -482,8 +482,9 @@ def lift(
       form (products of rotations), any other curve by integrating the orientation
       quaternion with diffrax (`solver`, `rtol`, `atol`, ... as above; no chart
       coordinates, so no poles and no chart switches), the same `Trajectory` with
-      charts chosen along the saved rows by the `chart_margin` rule and `psi`
-      continued between saved rows (mod 2 pi with only end points saved);
+      charts chosen by the `chart_margin` rule and `psi` continued along the saved
+      rows and a fixed grid of intermediate ones (a smooth curve with end-only saves:
+      the final `psi` modulo 2 pi, the closest to `p0`'s);
       `"chart"` forces the general chart ODE; `"rotation"` forces the SO(3) route
       (ValueError naming why when the pair has none). `jaxroll._rotation_lift`.
 
