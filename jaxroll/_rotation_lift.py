@@ -25,10 +25,12 @@ points in chart coordinates are recovered from the pose (`surface.inverse`), eac
 body's chart chosen along the saved rows by the general lift's rule (keep the chart
 until the point is within `chart_margin` of its edge, then move to `best_chart`), and
 `psi` from the contact frames (`pair.contact_frames`) as `pair.config_from_pose`
-defines it. `psi` is continued across saved rows (each row within pi of the one
-before), so with only end points saved (`n_save=2`) its value is known modulo 2 pi.
+defines it. Charts and `psi` are continued along the saved rows and a fixed grid
+of intermediate rows (each `psi` within pi of the row before), so `psi` is
+continuous as in the general lift; with only end points saved (`n_save=2`) a smooth
+curve has no intermediate rows and the final `psi` is known modulo 2 pi (the closest
+value to `p0`'s). Polygons always use the grid (closed form, free).
 """
-
 
 import diffrax
 import equinox as eqx
@@ -48,6 +50,13 @@ from ._results import RESULTS
 from ._types import Trajectory
 
 __all__ = ["rotation_program", "rotation_route_reason", "use_rotation_route"]
+
+
+# Rows along which charts and psi are continued: `_GRID` equal steps in t for a
+# smooth curve, `_PER_SEGMENT` per segment of a polygon (psi moves by at most about
+# 1.8 rad per unit of rolled length on a unit ball away from its chart poles).
+_GRID = 32
+_PER_SEGMENT = 8
 
 
 def rotation_route_reason(pair: ContactPair) -> str | None:
@@ -315,10 +324,40 @@ def rotation_program(
 
     g0 = pair.pose(p0, check=False)
     q0 = so3.from_matrix(g0[:3, :3])
-    ts_all = jnp.concatenate([ts, t1[None]])
     polygon = isinstance(curve, Polyline) and cb == 1 and pair.obj2.flat
+    # Rows at the save times, at t = 1 (the final state) and on a fixed grid, in
+    # increasing order: the charts and psi are continued along all of them (so psi
+    # stays continuous with only end points saved), then the first n + 1 are kept.
     if polygon:
-        rows = _polygon_rows(rolling, q0, ts_all)
+        knots = np.asarray(curve.knots)
+        grid = np.unique(
+            np.concatenate(
+                [
+                    np.linspace(a, b, _PER_SEGMENT + 1)
+                    for a, b in zip(knots[:-1], knots[1:], strict=True)
+                ]
+            )
+        )
+    elif ends is None:
+        grid = np.linspace(0.0, 1.0, _GRID + 1)
+    else:
+        # Only end points saved: no intermediate rows (diffrax's `SaveAt(ts=...)`
+        # holds host callbacks that would make the program uncacheable), so psi is
+        # continued from p0's directly (known modulo 2 pi).
+        grid = np.zeros((0,))
+    n_rows = ts.shape[0] + 1
+    if ends is not None:
+        # Save times known at trace time (0 or 1): the row times are constants, so
+        # diffrax's checks of `SaveAt(ts=...)` resolve at trace time (no callback).
+        t_np = np.concatenate([np.asarray(ends, np.float64), [1.0], grid])
+        order = np.argsort(t_np, kind="stable")
+        t_sorted = np.asarray(t_np[order], dtype)
+    else:
+        t_all = jnp.concatenate([ts, t1[None], jnp.asarray(grid, dtype)])
+        order = jnp.argsort(t_all, stable=True)
+        t_sorted = t_all[order]
+    if polygon:
+        rows = _polygon_rows(rolling, q0, t_sorted)
         num_steps = jnp.zeros((), jnp.int32)
         res = RESULTS.successful
     else:
@@ -340,12 +379,14 @@ def rotation_program(
         if ends is not None:
             saveat = diffrax.SaveAt(t0=True, t1=True)
         else:
-            saveat = diffrax.SaveAt(ts=ts, t1=True)
+            saveat = diffrax.SaveAt(ts=t_sorted)
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(rolling.vector_field),
             solver,
-            t0=t0,
-            t1=t1,
+            # Python numbers (static): diffrax's check of `(t1 - t0) * dt0 >= 0` is
+            # then decided at trace time, not a host callback in the program.
+            t0=0.0,
+            t1=1.0,
             dt0=dt0 if dt0 is not None or not adaptive else 1.0 / 64,
             y0=y0,
             saveat=saveat,
@@ -358,22 +399,23 @@ def rotation_program(
             throw=False,
         )
         ys = sol.ys
-        if ends is not None:
-            rows_idx = np.asarray(list(ends) + [1], np.int64)
-            ys = tuple(x[rows_idx] for x in ys)
+        if ends is not None:  # rows (t0, t1) -> the sorted row times (0s, then 1s)
+            ys = tuple(x[(np.asarray(t_sorted) == 1.0).astype(np.int64)] for x in ys)
         finite_ys = jnp.all(jnp.isfinite(jnp.stack(ys, axis=-1)), axis=-1)
         ys = tuple(jnp.where(finite_ys, x, 0.0) for x in ys)
-        rows = jax.vmap(rolling.row)(ts_all, ys)
+        rows = jax.vmap(rolling.row)(t_sorted, ys)
         num_steps = sol.stats["num_steps"]
         res = RESULTS.promote(sol.result)
         res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
 
-    states, charts, poses, omega, length = _trajectory_rows(rolling, p0, rows, margin)
+    out = _trajectory_rows(rolling, p0, rows, margin)
     if not polygon:
         bad = lambda x: jnp.where(
             finite_ys.reshape(finite_ys.shape + (1,) * (x.ndim - 1)), x, jnp.inf
         )
-        states, poses, omega, length = (bad(x) for x in (states, poses, omega, length))
+        out = tuple(x if i == 1 else bad(x) for i, x in enumerate(out))
+    inverse = (np if ends is not None else jnp).argsort(order)[:n_rows]
+    states, charts, poses, omega, length = (x[inverse] for x in out)
     fstate, fcharts, flength = states[-1], charts[-1], length[-1]
     states, charts, poses, omega, length = (
         x[:-1] for x in (states, charts, poses, omega, length)

@@ -83,12 +83,11 @@ def log(q: Quat) -> Vec3:
     (`q` and `-q` give the same vector)."""
     q = jnp.where(q[0] < 0, -q, q)
     v = q[1:]
-    s = jnp.sqrt(jnp.sum(v * v))
-    small = s < 1e-8
-    s_safe = jnp.where(small, 1.0, s)
-    angle = 2 * jnp.arctan2(s_safe, q[0])
+    sq = jnp.sum(v * v)
+    small = sq < 1e-16
+    s = jnp.sqrt(jnp.where(small, 1.0, sq))
     # angle / s -> 2 / w as s -> 0
-    scale = jnp.where(small, 2.0 / q[0], angle / s_safe)
+    scale = jnp.where(small, 2.0 / q[0], 2 * jnp.arctan2(s, q[0]) / s)
     return scale * v
 
 

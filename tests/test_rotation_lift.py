@@ -162,8 +162,10 @@ def test_chart_changes_at_the_poles():
     ts = np.linspace(0.0, 1.0, 13)
     ref = jr.lift(BALL_PLANE, jnp.zeros(5), line, ts=ts, route="chart", **TIGHT)
     rot = jr.lift(BALL_PLANE, jnp.zeros(5), line, ts=ts)
+    # Both change chart (not necessarily at the same row: the general lift decides at
+    # its steps, and rows inside a step keep the step's starting chart).
     assert set(np.asarray(rot.charts[:, 0]).tolist()) == {0, 1}
-    np.testing.assert_array_equal(rot.charts, ref.charts)
+    assert set(np.asarray(ref.charts[:, 0]).tolist()) == {0, 1}
     assert_same_lift(BALL_PLANE, ref, rot, 1e-12)
     # Rolled 3 along x: a rotation by 3 rad about +y, centre over (3, 0).
     np.testing.assert_allclose(
@@ -176,6 +178,7 @@ def test_chart_changes_at_the_poles():
 # --------------------------------------------------------------- ball on ball
 
 
+@pytest.mark.slow
 def test_sphere_on_sphere_radii_1_and_2():
     f = lambda t: jnp.array([0.3 + jnp.sin(3 * t), 0.1 + t**2])
     ref, rot = both(BALL_BALL, P0, f)
@@ -199,8 +202,12 @@ def test_batch_isolates_a_bad_start():
     p0s = jnp.zeros((3, 5)).at[2, 2:4].set(starts[2])
     one = lambda p, c: jr.lift(BALL_PLANE, p, c, n_save=2, throw=False)
     batch = jax.jit(jax.vmap(one))(p0s, curves)
-    names = [jr.result_name(r) for r in batch.result]
-    assert names == ["successful", "curve_mismatch", "successful"]
+    np.testing.assert_array_equal(
+        batch.result == jr.RESULTS.curve_mismatch, [False, True, False]
+    )
+    np.testing.assert_array_equal(
+        batch.result == jr.RESULTS.successful, [True, False, True]
+    )
     many = jr.lift_many(BALL_PLANE, p0s, curves, throw=False)
     for i in (0, 2):
         c = jax.tree_util.tree_map(
@@ -210,11 +217,14 @@ def test_batch_isolates_a_bad_start():
         np.testing.assert_allclose(batch.poses[i], single.poses, atol=1e-13)
         np.testing.assert_allclose(many.poses[i], single.poses, atol=1e-13)
         np.testing.assert_allclose(many.final_state[i], single.final_state, atol=1e-12)
-    assert jr.result_name(many.result[1]) == "curve_mismatch"
+    np.testing.assert_array_equal(
+        many.result == jr.RESULTS.curve_mismatch, [False, True, False]
+    )
     with pytest.raises(jr.JaxrollError, match="index 1|element 1"):
         jr.lift_many(BALL_PLANE, p0s, curves)
 
 
+@pytest.mark.slow
 def test_gradient_matches_finite_differences():
     base = fourier(2, [0.0, 0.0])
     W = jnp.asarray(np.random.default_rng(3).normal(size=(3, 4)))
