@@ -1,0 +1,198 @@
+"""Entry points as compiled programs: no host callback inside (so JAX's persistent
+cache stores them), no retrace for new values of the same structure, errors raised
+after the program returns (naming the failing batch element), and the persistent
+cache reused by a fresh process."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxroll as jr
+from jaxroll import _lift
+
+BALL_PLANE = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+ELLIPSOID_PLANE = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+SQUARE = np.array([[0.0, 0.0], [0.4, 0.0], [0.4, 0.4], [0.0, 0.4]])
+
+
+def _hlo(f, *args) -> str:
+    return jax.jit(f).lower(*args).as_text()
+
+
+@pytest.mark.parametrize(
+    "pair", [BALL_PLANE, ELLIPSOID_PLANE], ids=["ball", "ellipsoid"]
+)
+def test_lift_program_has_no_host_callback(pair):
+    # The general program that `jr.lift` runs, saving at t = 0 and 1 (`n_save=2`,
+    # as `lift_many` and `holonomy`): the check is raised after it returns, so the
+    # program itself must hold none. (Interior save times go through
+    # `diffrax.SaveAt(ts=...)`, whose own two checks of `ts` are callbacks.)
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+    p0 = jr.Config(jnp.zeros(5))
+    args = (pair, p0, curve, np.array([0.0, 1.0]))
+    opts = dict(rtol=1e-9, atol=1e-9, curve_tol=1e-8)
+    opts = {k: _lift._as_option(v, jnp.float64) for k, v in opts.items()}
+
+    def program(pair, p0, curve, ts):
+        return _lift._lift_program(
+            pair, p0, curve, ts, opts["rtol"], opts["atol"], opts["curve_tol"],
+            None, None, None, diffrax.NoProgressMeter(),
+            cb=1, margin=0.5, dt0=None, max_steps=4096, ends=(0, 1),
+        )  # fmt: skip
+
+    assert "callback" not in _hlo(program, *args).lower()
+    # The public entry point (with whatever route it dispatches the pair to).
+    public = lambda pair, p0, curve: jr.lift(pair, p0, curve, n_save=2, throw=False)
+    assert "callback" not in _hlo(public, pair, p0, curve).lower()
+
+    # Sanity of the probe: an equinox check in the same program is a host callback.
+    def checked(*a):
+        x = program(*a).final_state
+        return eqx.error_if(x, jnp.isnan(x[0]), "x")
+
+    assert "callback" in _hlo(checked, *args).lower()
+
+
+def test_public_programs_have_no_host_callback():
+    p = jr.Config(jnp.array([0.3, 0.2, 0.1, 0.4, 0.5]))
+    q = jnp.array([0.3, 0.1])
+    programs = {
+        "rolling_fields": lambda pair, p: jr.ContactPair._rolling_fields(pair, p, True),
+        "pose": lambda pair, p: jr.ContactPair._pose(pair, p, True),
+        "geometry": lambda pair, p: jr._geometry._geometry_program(
+            pair.obj1, q, 0, True
+        ),
+    }
+    for name, f in programs.items():
+        assert "callback" not in _hlo(f, ELLIPSOID_PLANE, p).lower(), name
+
+
+@pytest.fixture(scope="module")
+def warm_lift():
+    p0 = jnp.zeros(5)
+    traj = jr.lift(ELLIPSOID_PLANE, p0, jr.curves.Polyline(jnp.asarray(SQUARE)))
+    return p0, traj
+
+
+def test_new_values_do_not_retrace(warm_lift):
+    p0, _ = warm_lift
+    traced = []
+    vf = _lift._Problem.vector_field
+
+    def counting(self, t, y, args):
+        traced.append(1)
+        return vf(self, t, y, args)
+
+    pair = jr.ContactPair(jr.Ellipsoid(1.1, 0.7, 1.2), jr.Plane())
+    curve = jr.curves.Polyline(jnp.asarray(1.1 * SQUARE))
+    try:
+        _lift._Problem.vector_field = counting
+        traj = jr.lift(pair, p0, curve, rtol=1e-10, atol=1e-10)
+    finally:
+        _lift._Problem.vector_field = vf
+    assert traced == []  # new curve, axes and tolerances: the same program
+    assert traj.result == jr.RESULTS.successful
+    # ...and it computed the new problem: the pose check holds to the tolerance.
+    check = jr.pose_check(pair, traj, corners=curve.jump_ts)
+    assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
+
+
+def test_user_jit_and_vmap_of_lift(warm_lift):
+    p0, traj = warm_lift
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+    jitted = jax.jit(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve).final_state)(p0)
+    np.testing.assert_allclose(jitted, traj.final_state, rtol=0, atol=1e-12)
+    # throw=False under vmap: per-element codes, the good elements unaffected.
+    p0s = jnp.zeros((3, 5)).at[1, 4].set(jnp.nan)
+    out = jax.vmap(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve, throw=False))(p0s)
+    assert list(jr.result_name(out.result)) == [
+        "successful",
+        "nonfinite_input",
+        "successful",
+    ]
+    np.testing.assert_allclose(out.final_state[0], traj.final_state, atol=1e-12)
+    np.testing.assert_allclose(out.final_state[2], traj.final_state, atol=1e-12)
+    # throw=True inside the user's jit: equinox's in-program check raises.
+    with pytest.raises(Exception, match="contains NaN or inf"):
+        jax.jit(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve).final_state)(p0s[1])
+
+
+def test_lift_many_error_names_the_batch_element():
+    n = 4
+    verts = np.zeros((n, 2, 2))
+    verts[:, 1] = [[0.3, 0.1], [0.2, -0.2], [0.1, 0.3], [-0.2, 0.1]]
+    p0s = np.zeros((n, 5))
+    p0s[2, 4] = np.nan
+    batch = eqx.filter_vmap(jr.curves.Polyline)(jnp.asarray(verts))
+    with pytest.raises(jr.JaxrollError) as info:
+        jr.lift_many(BALL_PLANE, jnp.asarray(p0s), batch)
+    e = info.value
+    assert isinstance(e, eqx.EquinoxRuntimeError)
+    assert "lift_many: " in str(e) and "(batch element 2; 1 of 4 failed" in str(e)
+    assert (e.index, e.count, e.name) == ((2,), 1, "nonfinite_input")
+
+
+def test_pose_check_and_contact_checks_raise_after_the_program(warm_lift):
+    _, traj = warm_lift
+    bad = eqx.tree_at(lambda t: t.ts, traj, traj.ts.at[3].set(traj.ts[2]))
+    with pytest.raises(jr.JaxrollError, match="pose_check: The save times"):
+        jr.pose_check(ELLIPSOID_PLANE, bad)
+    p = jr.Config(jnp.array([0.3, 0.2, 0.1, 0.4, 0.5]))
+    with pytest.raises(jr.JaxrollError, match=r"normal slip v\[2\] must be 0"):
+        ELLIPSOID_PLANE.velocity(p, jnp.ones(3), jnp.array([0.0, 0.0, 1.0]))
+    g = ELLIPSOID_PLANE.pose(p)
+    np.testing.assert_allclose(ELLIPSOID_PLANE.config_from_pose(g).coords, p.coords)
+    far = g.at[2, 3].add(0.5)  # lifted off the plane
+    with pytest.raises(jr.JaxrollError, match="does not put the bodies in contact"):
+        ELLIPSOID_PLANE.config_from_pose(far)
+
+
+_CHILD = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import jaxroll as jr
+
+    hits = []
+    jax.monitoring.register_event_listener(
+        lambda event, **kw: hits.append(event)
+        if event == "/jax/compilation_cache/cache_hits" else None
+    )
+    folder = jr.enable_compilation_cache(sys.argv[1])
+    assert jr.enable_compilation_cache(sys.argv[1]) == folder  # idempotent
+    pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    v = jnp.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.2]])
+    traj = jr.lift(pair, jnp.zeros(5), jr.curves.Polyline(v), n_save=2)
+    print(json.dumps({"hits": len(hits), "final": traj.final_state.tolist()}))
+    """
+)
+
+
+def test_persistent_cache_is_used_by_a_fresh_process(tmp_path):
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
+    runs = []
+    for _ in range(2):
+        proc = subprocess.run(
+            [sys.executable, "-c", _CHILD, str(cache)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=900,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert any(cache.iterdir())  # entries were written
+    assert runs[0]["hits"] == 0 and runs[1]["hits"] >= 1
+    np.testing.assert_array_equal(runs[0]["final"], runs[1]["final"])
