@@ -341,7 +341,10 @@ def flat_rows(results: dict, several_trees: bool) -> list[dict]:
 def _fmt(cell: dict | None) -> str:
     if not cell or cell.get("wall_s") is None:
         return ""
-    return f"{cell['wall_s']:.2f} s ({cell['cpu_s']:.1f} CPU)"
+    wall, cpu = cell["wall_s"], cell["cpu_s"]
+    if wall < 0.1:  # the second calls: milliseconds matter (target 5 ms)
+        return f"{wall * 1e3:.1f} ms ({cpu * 1e3:.1f} ms CPU)"
+    return f"{wall:.2f} s ({cpu:.1f} s CPU)"
 
 
 def markdown(results: dict, labels: list[str]) -> str:
