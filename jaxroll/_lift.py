@@ -685,8 +685,10 @@ def _lift_program(
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(problem.vector_field),
         wrapped,
-        t0=t0,
-        t1=t1,
+        # Python numbers (static): diffrax's check of `(t1 - t0) * dt0 >= 0` is then
+        # decided at trace time instead of becoming a host callback in the program.
+        t0=0.0,
+        t1=1.0,
         dt0=dt0 if dt0 is not None or not adaptive else 1.0 / 64,
         y0=_pack(y0),
         args=problem,
