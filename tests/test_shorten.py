@@ -140,3 +140,15 @@ def test_shorten_ellipsoid_plane():
     assert float(new.length) < float(old.length)
     chk = jr.pose_check(pair, new.trajectory, new.corner_ts)
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
+
+
+def test_plan_file_keeps_the_time_axis(plans, tmp_path):
+    p = _element(plans, 0)
+    for name in ("p.json", "p.npz"):
+        p.save(tmp_path / name)
+        back = jr.load_plan(tmp_path / name)
+        np.testing.assert_allclose(np.asarray(back.knots), np.asarray(p.knots))
+        np.testing.assert_allclose(back.corner_ts, p.corner_ts)
+        np.testing.assert_allclose(
+            np.asarray(back.trajectory.omega), np.asarray(p.trajectory.omega)
+        )
