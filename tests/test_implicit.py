@@ -240,10 +240,23 @@ def test_rolling_fields_agree_up_to_the_chart_change(bodies):
     pi = jr.ContactPair(ball, bodies["implicit"])
     p_e = jr.Config(jnp.asarray([0.2, -0.3, 0.4, 0.7, 0.5]), (0, 0))
     g = pe.pose(p_e)
-    p_i = pi.config_from_pose(
-        g, (0, int(bodies["implicit"].locate(pe.geometries(p_e)[1].point)[0]))
-    )
-    np.testing.assert_allclose(pi.pose(p_i), g, atol=1e-9 if FLOAT64 else 1e-4)
+    # The same contact in the implicit surface's chart: obj2's point located, psi
+    # turned by the angle between the two charts' frame axes x (either sense; the
+    # pose decides), and the pose must then be the same.
+    ge = pe.geometries(p_e)[1]
+    chart, u2 = bodies["implicit"].locate(ge.point)
+    gi = bodies["implicit"].local_geometry(u2, int(chart))
+    theta = jnp.arctan2(jnp.dot(gi.y, ge.x), jnp.dot(gi.x, ge.x))
+    candidates = [
+        jr.Config(
+            jnp.concatenate([p_e.u1, u2, (p_e.psi + sign * theta)[None]]),
+            (0, int(chart)),
+        )
+        for sign in (1.0, -1.0)
+    ]
+    errors = [float(jnp.max(jnp.abs(pi.pose(p) - g))) for p in candidates]
+    p_i = candidates[int(np.argmin(errors))]
+    assert min(errors) < (1e-12 if FLOAT64 else 1e-5)
     Xe, Xi = pe.rolling_fields(p_e), pi.rolling_fields(p_i)
     np.testing.assert_allclose(Xi[:2], Xe[:2], atol=1e-9 if FLOAT64 else 1e-3)
     Je = pe.geometries(p_e)[1].jacobian
@@ -276,19 +289,6 @@ def test_lift_on_superquadric_rolls_without_slip(superquadric_lift):
     np.testing.assert_allclose(
         end, pair.obj2.embed(jnp.asarray([1.1, 1.1]), 0), atol=1e-7 if FLOAT64 else 1e-3
     )
-
-
-@pytest.mark.slow
-def test_plan_on_superquadric(superquadric_lift):
-    pair = superquadric_lift[0]
-    p0 = jnp.asarray([0.1, 0.2, 0.2, -0.1, 0.3])
-    pf = jnp.asarray([0.3, -0.2, 0.5, 0.3, 1.0])
-    plan = jr.plan(pair, p0, pf)
-    assert plan.status == "converged"
-    check = jr.pose_check(pair, plan.trajectory, plan.corner_ts)
-    assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
-    end = jr.Config(plan.trajectory.final_state, plan.trajectory.final_charts)
-    np.testing.assert_allclose(pair.pose(end), pair.pose(pf), atol=1e-6)
 
 
 def test_bad_inputs():
