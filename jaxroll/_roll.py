@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 import diffrax
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -326,7 +327,9 @@ class _RollProblem(eqx.Module):
             return y, jnp.zeros((), bool)
 
         need = (e[0] < self.margin) | (e[1] < self.margin)
-        y, switched = jax.lax.cond(jnp.any(need), do, skip, y)
+        # Under vmap: one cond for the batch (`do` moves only the elements that
+        # need it), not both branches for every element.
+        y, switched = jax.lax.cond(eqxi.unvmap_any(need), do, skip, y)
         e = self.edges(t, y)
         return y, switched, (e[0] < 0) | (e[1] < 0)
 
@@ -356,13 +359,16 @@ def _state_norm(y) -> Array:
 def _roll_program(pair, p0, omega, v, ts, t1, options):
     """One roll, compiled: start checks, the diffrax solve, saved rows, result."""
     (frame, solver, rtol, atol, dt0, controller, max_steps, margin, adjoint, meter) = (
-        options
+        options[:-1]
     )
+    ends = options[-1]
     dtype = p0.coords.dtype
     ts = jnp.asarray(ts, dtype)
+    # The time span as Python numbers (static, as in `jr.lift`): diffrax's check of
+    # its direction is then decided at trace time, not a host callback in the
+    # program (a new `t1` compiles anew).
     t0 = jnp.zeros((), dtype)
-    t1 = jnp.asarray(t1, dtype)
-    finite = _all_finite((p0.coords, omega, v, pair)) & (jnp.isfinite(t1))
+    finite = _all_finite((p0.coords, omega, v, pair)) & jnp.isfinite(jnp.asarray(t1))
     stand_in = lambda tree: jax.tree_util.tree_map(
         lambda x: (
             jnp.where(finite, x, jnp.ones_like(x)) if eqx.is_inexact_array(x) else x
@@ -402,15 +408,19 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     if dt0 is None and adaptive:
         dt0 = t1 / 64
+    if ends is not None:
+        saveat = diffrax.SaveAt(t0=True, t1=True)
+    else:
+        saveat = diffrax.SaveAt(ts=ts, t1=True)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(problem.vector_field),
         _ChartSwitching(inner),
-        t0=t0,
+        t0=0.0,
         t1=t1,
         dt0=dt0,
         y0=_pack(y0),
         args=problem,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        saveat=saveat,
         stepsize_controller=controller,
         max_steps=max_steps,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
@@ -418,7 +428,9 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         throw=False,
     )
     ys = jnp.stack(sol.ys, axis=-1)
-    ts_all = jnp.concatenate([ts, t1[None]])
+    if ends is not None:
+        ys = ys[np.asarray(ends + (1,))]
+    ts_all = jnp.concatenate([ts, jnp.full((1,), t1, dtype)])
     states, charts, poses, omegas, length, viol = jax.vmap(problem.outputs)(ts_all, ys)
 
     res = RESULTS.promote(sol.result)
@@ -495,6 +507,18 @@ def _prepare(pair, omega, v, t1, ts, n_save, frame, who, dtype):
                 f"got {tc.tolist()}."
             )
     return omega, v, ts
+
+
+def _ends(ts, t1):
+    """`ts` (concrete) as row indices 0/1 when every save time is `0` or `t1`: then
+    only the ends are saved (no dense interpolation, and no host callback of
+    `diffrax.SaveAt(ts=...)`'s checks in the program), else None."""
+    if isinstance(ts, jax.core.Tracer) or isinstance(t1, jax.core.Tracer):
+        return None
+    ts = np.asarray(ts)
+    if np.all((ts == 0.0) | (ts == float(t1))):
+        return tuple(int(x) for x in (ts == float(t1)))
+    return None
 
 
 def _options(
@@ -621,6 +645,8 @@ def roll(
     )
     if not isinstance(ts, jax.core.Tracer):
         ts = np.asarray(ts, dtype=np.float64)
+    t1 = t1 if isinstance(t1, jax.core.Tracer) else float(t1)
+    options = options + (_ends(ts, t1),)
     traj = _roll_program(pair, p0, omega, v, ts, t1, options)
     return raise_if_failed(traj, traj.result, "roll: ", throw)
 
@@ -777,6 +803,8 @@ def roll_many(
     if not isinstance(ts, jax.core.Tracer):
         ts = np.asarray(ts, dtype=np.float64)
     chunk = int(max(1, min(chunk_size, B)))
+    t1 = t1 if isinstance(t1, jax.core.Tracer) else float(t1)
+    options = options + (_ends(ts, t1),)
     traj = _roll_many_program(
         pair,
         Config(coords, jnp.asarray(charts, jnp.int32)),

@@ -136,6 +136,7 @@ def test_commanded_slip_and_spin_recovered(ball_ball):
 # ------------------------------------------------ pure rolling = a lift
 
 
+@pytest.mark.slow
 def test_pure_rolling_reproduces_lift(ball_plane):
     circle = jr.curves.Circle([0.0, 0.4], 0.4, phase=-jnp.pi / 2)
     p0 = jnp.array([0.1, 0.2, 0.0, 0.0, 0.3])
@@ -242,6 +243,7 @@ def test_roll_many_matches_loop_and_isolates_failures(ball_plane):
         jr.roll_many(ball_plane, p0, omegas, vs, n_save=5)
 
 
+@pytest.mark.slow
 def test_example_roll_commanded():
     """examples/roll_commanded.py at --small: the commands come back from the
     poses, and the ball's contact point passed through a chart change."""
@@ -258,6 +260,7 @@ def test_example_roll_commanded():
     assert out["charts"] == [0, 1]
 
 
+@pytest.mark.slow
 def test_float32_matches_float64(ball_plane):
     """In float32 (Tsit5, tolerances 1e-5 by default) the roll agrees with float64
     to float32's accuracy, and stays in float32."""
@@ -275,3 +278,17 @@ def test_float32_matches_float64(ball_plane):
     assert t32.final_state.dtype == jnp.float32 and t32.poses.dtype == jnp.float32
     np.testing.assert_allclose(t32.final_state, t64.final_state, atol=1e-4)
     np.testing.assert_allclose(t32.poses, t64.poses, atol=1e-4)
+
+
+def test_roll_program_has_no_host_callback():
+    """Saving only the ends (`n_save=2`, as `roll_many` does by default), the
+    compiled program holds no host callback (its checks are result codes raised
+    after it returns), so JAX's persistent cache can store it."""
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Ellipsoid(1.0, 0.8, 1.3))
+    omega = jr.PiecewiseConstant([0.0, 0.5], [[0.3, -0.2, 0.5], [0.1, 0.2, 0.0]])
+    p0 = jnp.array([0.1, 0.2, 0.1, -0.1, 0.3])
+
+    def public(p0, omega):
+        return jr.roll(pair, p0, omega, n_save=2, throw=False)
+
+    assert "callback" not in jax.jit(public).lower(p0, omega).as_text().lower()
