@@ -13,6 +13,15 @@ Cases:
   `jr.growth_vector` (jit + vmap): lower + compile.
 - `plan`: the first `jr.plan` of an ellipsoid (1, 0.8, 1.3) on the plane (compile of
   every program it builds, plus the planning itself).
+- `gv_first`, `controllability`, `reach_unreachable`, `plan_ball_plane`,
+  `plan_ball_ball`: the first call of `jr.growth_vector` (ball on the plane),
+  `jr.controllability` (unit ball on a ball of radius 2), the equal-balls
+  "unreachable" verdict of `jr.reachability`, and `jr.plan` for a ball on the plane
+  and a unit ball on a ball of radius 2: whole first call, as a user sees it.
+
+Every first-call case also reports where the time went, summed over the programs it
+built (`jax.monitoring` duration events): `trace_s` (Python tracing to a jaxpr),
+`lower_s` (jaxpr to MLIR) and `compile_s` (XLA), and `programs` (how many).
 
 To compare two checkouts, run the same script with `PYTHONPATH` set to each,
 alternating, e.g. `PYTHONPATH=/tmp/base python bench/bench_compile.py --rounds 3`.
@@ -28,13 +37,55 @@ import sys
 import time
 from pathlib import Path
 
-CASES = ("lift", "compose", "lie_frame", "growth_vector", "plan")
+CASES = (
+    "lift",
+    "compose",
+    "lie_frame",
+    "growth_vector",
+    "plan",
+    "gv_first",
+    "controllability",
+    "reach_unreachable",
+    "plan_ball_plane",
+    "plan_ball_ball",
+)
+
+_EVENTS = {
+    "jaxpr_trace_duration": "trace_s",
+    "jaxpr_to_mlir_module_duration": "lower_s",
+    "backend_compile_duration": "compile_s",
+}
 
 
 def _case(name: str) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    spent = {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "programs": 0}
+
+    def listener(event, duration, **kwargs):
+        key = _EVENTS.get(event.rsplit("/", 1)[-1])
+        if key:
+            spent[key] += duration
+            spent["programs"] += key == "compile_s"
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    row = _run_case(name)
+    row.update({k: round(v, 3) for k, v in spent.items()})
+    return row
+
+
+def _first_call(fn) -> dict:
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    first, cpu = time.perf_counter() - t, time.process_time() - c
+    t = time.perf_counter()
+    fn()
+    return {"first_s": first, "cpu_s": cpu, "second_s": time.perf_counter() - t, **out}
+
+
+def _run_case(name: str) -> dict:
+    import jax
     import jax.numpy as jnp
     import numpy as np
 
@@ -55,6 +106,31 @@ def _case(name: str) -> dict:
             jax.block_until_ready(jr.lift(pair, p0, curve).final_state)
             warm.append(time.perf_counter() - t)
         return {"first_s": first, "cpu_s": cpu, "warm_s": float(np.median(warm))}
+    ball_ball = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    a = jnp.array([0.3, 0.2, 0.1, -0.2, 0.4])
+    b = jnp.array([0.5, -0.3, 0.2, 0.4, 1.0])
+    if name == "gv_first":
+        pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+        return _first_call(lambda: {"growth": jr.growth_vector(pair, a + 0.1).growth})
+    if name == "controllability":
+        return _first_call(lambda: {"verdict": jr.controllability(ball_ball).verdict})
+    if name == "reach_unreachable":
+        equal = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(1.0))
+        return _first_call(
+            lambda: {"reachable": bool(jr.reachability(equal, a, b).reachable)}
+        )
+    if name in ("plan_ball_plane", "plan_ball_ball"):
+        pair = (
+            jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+            if name == "plan_ball_plane"
+            else ball_ball
+        )
+
+        def go():
+            res = jr.plan(pair, a, b)
+            return {"status": str(res.status), "error": float(res.error)}
+
+        return _first_call(go)
     if name == "plan":
         pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
         rng = np.random.default_rng(5)

@@ -20,6 +20,24 @@ from .._misc import safe_norm
 HALF_PI = jnp.pi / 2
 
 
+# Products of these small matrices as broadcast multiply-adds: XLA fuses them with
+# their neighbours, where each `dot` would be a kernel of its own (about four times
+# the compile time of the elementwise form for a 3x3 product on CPU).
+def mm(a: Array, b: Array) -> Array:
+    """`a @ b` over the last two axes (leading axes broadcast)."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def mv(a: Array, v: Array) -> Array:
+    """`a @ v`, a matrix (m, k) times a vector (k,)."""
+    return jnp.sum(a * v[None, :], axis=-1)
+
+
+def dot(u: Array, v: Array) -> Array:
+    """`u . v` of two vectors."""
+    return jnp.sum(u * v)
+
+
 def rodrigues(axis: Array, angle: Array) -> Array:
     """Rotation by `angle` about the unit vector `axis` (3,)."""
     k = jnp.array(
@@ -27,7 +45,7 @@ def rodrigues(axis: Array, angle: Array) -> Array:
         dtype=axis.dtype,
     )
     eye = jnp.eye(3, dtype=axis.dtype)
-    return eye + jnp.sin(angle) * k + (1 - jnp.cos(angle)) * (k @ k)
+    return eye + jnp.sin(angle) * k + (1 - jnp.cos(angle)) * mm(k, k)
 
 
 def roll_segment(R: Array, a: Array, b: Array, radius: Array) -> Array:
@@ -36,18 +54,24 @@ def roll_segment(R: Array, a: Array, b: Array, radius: Array) -> Array:
     s = safe_norm(d)
     axis = jnp.cross(jnp.array([0.0, 0.0, 1.0], a.dtype), d)
     axis = axis / jnp.where(s == 0, 1.0, s)
-    return rodrigues(axis, s / radius) @ R
+    return mm(rodrigues(axis, s / radius), R)
 
 
 def roll_polygon(R: Array, vertices: Array, radius: Array) -> Array:
-    """Orientation after rolling along the polyline `vertices` (V, 2)."""
-
-    def body(R, ab):
-        return roll_segment(R, ab[0], ab[1], radius), None
-
-    pairs = jnp.stack([vertices[:-1], vertices[1:]], axis=1)
-    R, _ = jax.lax.scan(body, R, pairs)
-    return R
+    """Orientation after rolling along the polyline `vertices` (V, 2): the product
+    `M_{V-1} ... M_1 R` of the segments' rotations, all built at once (`jax.vmap`)
+    and multiplied pairwise in `ceil(log2(V - 1))` batched products (a loop-free
+    program: a `lax.scan` of the segments compiles to an XLA while loop, several
+    times slower to compile for these few segments)."""
+    eye = jnp.eye(3, dtype=R.dtype)
+    Ms = jax.vmap(lambda a, b: roll_segment(eye, a, b, radius))(
+        vertices[:-1], vertices[1:]
+    )
+    while Ms.shape[0] > 1:
+        if Ms.shape[0] % 2:
+            Ms = jnp.concatenate([Ms, eye[None]])
+        Ms = mm(Ms[1::2], Ms[0::2])  # later @ earlier
+    return mm(Ms[0], R)
 
 
 def step2b_x(l: Array) -> Array:
@@ -73,23 +97,35 @@ def step2b_x(l: Array) -> Array:
     return sol.value
 
 
+def step2b_l(x: Array) -> Array:
+    """The arc `l = 2x - 2 arctan(2x/pi)` that the Step 2B polygon of parameter `x`
+    moves the contact point by (the inverse of `step2b_x`), in closed form."""
+    return 2 * x - 2 * jnp.arctan(2 * x / jnp.pi)
+
+
 def step2b_polygon(l: Array, radius: ArrayLike) -> Array:
     """The plane polygon A(0,0) -> B(x,0) -> C(x, pi/2) -> D -> A of Step 2B, D the
     mirror image of B in the line AC, scaled by the radius: moves the contact point
-    on the ball by `l` (radians of arc). Shape (5, 2)."""
-    x = step2b_x(l)
+    on the ball by `l` (radians of arc), `x = step2b_x(l)`. Shape (5, 2)."""
+    return polygon_from_x(step2b_x(l), radius)
+
+
+def polygon_from_x(x: Array, radius: ArrayLike) -> Array:
+    """`step2b_polygon` from its parameter `x` in [0, pi/2] (no root find: it moves
+    the contact point by `step2b_l(x)`; `x = pi/2` is Lemma 4.1's square)."""
+    x = jnp.asarray(x)
     h = HALF_PI * jnp.ones_like(x)
-    A = jnp.zeros(2, l.dtype)
+    A = jnp.zeros(2, x.dtype)
     B = jnp.stack([x, jnp.zeros_like(x)])
     C = jnp.stack([x, h])
-    cc = jnp.dot(C, C)
-    D = 2 * jnp.dot(B, C) / jnp.where(cc == 0, 1.0, cc) * C - B
+    cc = dot(C, C)
+    D = 2 * dot(B, C) / jnp.where(cc == 0, 1.0, cc) * C - B
     return radius * jnp.stack([A, B, C, D, A])
 
 
 def contact_body_point(R: Array) -> Array:
     """Unit vector (ball body frame) of the contact point for orientation `R`."""
-    return R.T @ jnp.array([0.0, 0.0, -1.0], R.dtype)
+    return -R[2]  # R^T (0, 0, -1)
 
 
 def aim_polygon(
@@ -102,32 +138,43 @@ def aim_polygon(
     Rotating a plane path by beta about the contact point conjugates its rotation by
     Rz(beta), so the world direction of the new contact point turns by beta."""
     w0 = contact_body_point(roll_polygon(jnp.eye(3, dtype=R.dtype), polygon, radius))
-    t = R @ target
+    t = mv(R, target)
     beta = jnp.arctan2(t[1], t[0]) - jnp.arctan2(w0[1], w0[0])
     c, s = jnp.cos(beta), jnp.sin(beta)
     rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
-    return polygon @ rot.T + start[None, :]
+    return mm(polygon, rot.T) + start[None, :]
 
 
 def toward(b: Array, bf: Array, angle: Array) -> Array:
     """The point at arc `angle` from unit vector `b` on the great circle to `bf`
     (any great circle when `bf = -b`)."""
-    t = bf - jnp.dot(b, bf) * b
+    t = bf - dot(b, bf) * b
     nt = safe_norm(t)
     # Antipodal target: any perpendicular direction will do.
     e = jnp.eye(3, dtype=b.dtype)[jnp.argmin(jnp.abs(b))]
-    alt = e - jnp.dot(b, e) * b
+    alt = e - dot(b, e) * b
     t = jnp.where(nt > 1e-12, t / jnp.where(nt == 0, 1.0, nt), alt / safe_norm(alt))
     return jnp.cos(angle) * b + jnp.sin(angle) * t
+
+
+def _signed_x(s: Array) -> Array:
+    """The signed polygon parameter `x` of the signed arc `s` (`l = |s|`)."""
+    return jnp.where(s < 0, -1.0, 1.0) * step2b_x(jnp.abs(s))
 
 
 def loop_holonomy(s: Array, radius: Array) -> Array:
     """delta psi of the Step 3 loop of signed parameter `s` in [-pi/2, pi/2]
     (`l = |s|`, mirrored for `s < 0`): an odd, increasing function from -pi to pi."""
-    R0 = jnp.eye(3, dtype=s.dtype)
-    verts = step3_loop(R0, jnp.abs(s), s, radius, jnp.zeros(2, s.dtype))
+    return loop_holonomy_x(_signed_x(s), radius)
+
+
+def loop_holonomy_x(x: Array, radius: Array) -> Array:
+    """`loop_holonomy` in the polygon's signed parameter `x` (`s = sign(x)
+    step2b_l(|x|)`), in closed form (no root find): odd and increasing in `x`."""
+    R0 = jnp.eye(3, dtype=x.dtype)
+    verts = step3_loop_x(R0, x, radius, jnp.zeros(2, x.dtype))
     R2 = roll_polygon(R0, verts, radius)
-    M = R2 @ R0.T
+    M = mm(R2, R0.T)
     return -jnp.arctan2(M[1, 0], M[0, 0])
 
 
@@ -136,8 +183,15 @@ def step3_loop(R: Array, l: Array, sign: Array, radius: ArrayLike, start: Array)
     `sign < 0`), then the same polygon aimed back at the start point. Its plane trace
     and its trace on the ball are closed; its holonomy runs from 0 (l = 0) to pi
     (l = pi/2, two Lemma 4.1 squares) with the sign of `sign`. Shape (9, 2)."""
-    P = step2b_polygon(l, radius)
-    P = P * jnp.stack([jnp.ones_like(sign), jnp.where(sign < 0, -1.0, 1.0)])[None, :]
+    x = jnp.where(sign < 0, -1.0, 1.0) * step2b_x(l)
+    return step3_loop_x(R, x, radius, start)
+
+
+def step3_loop_x(R: Array, x: Array, radius: ArrayLike, start: Array):
+    """`step3_loop` from the signed polygon parameter `x` (`|x|` the Step 2B
+    parameter, mirrored when `x < 0`). Shape (9, 2)."""
+    P = polygon_from_x(jnp.abs(x), radius)
+    P = P * jnp.stack([jnp.ones_like(x), jnp.where(x < 0, -1.0, 1.0)])[None, :]
     b0 = contact_body_point(R)
     first = P + start[None, :]
     R1 = roll_polygon(R, first, radius)
@@ -154,7 +208,7 @@ def config_from_orientation(pair, R: Array, centre_xy: Array, chart_hint=None):
     q0 = sphere.inverse(b, 0)
     chart, q1 = sphere.best_chart(q0, 0)
     F1 = sphere.frame(q1, chart).frame
-    Qm = (R @ F1).T  # F2 = I for the plane
+    Qm = mm(R, F1).T  # F2 = I for the plane
     psi = jnp.arctan2(-Qm[0, 1], Qm[0, 0])
     coords = jnp.concatenate([q1, centre_xy, psi[None]])
     return coords, jnp.stack([chart, jnp.asarray(0, jnp.int32)])

@@ -31,26 +31,45 @@ def _psi_in_chart(sphere, R: Array, q1: Array, chart1) -> Array:
     """psi of orientation `R` measured against obj1's frame in (q1, chart1) (plane
     frame F2 = I)."""
     F1 = sphere.frame(q1, chart1).frame
-    Qm = (R @ F1).T
+    Qm = B.mm(R, F1).T
     return jnp.arctan2(-Qm[0, 1], Qm[0, 0])
 
 
 def holonomy_search(delta: Array, radius: Array) -> Array:
     """Step 3's holonomy-matching search: lift a grid of candidate loops of the family
     `B.step3_loop` (signed parameter s: l = |s|, mirrored for s < 0) in one batched
-    call, keep the best, refine `s` by Newton's method (optimistix) on
-    `holonomy(s) = delta`. Returns `s` in [-pi/2, pi/2]."""
-    ss = jnp.linspace(-B.HALF_PI, B.HALF_PI, GRID, dtype=delta.dtype)
-    hs = jax.vmap(lambda s: B.loop_holonomy(s, radius))(ss)
-    best = ss[jnp.argmin(jnp.abs(wrap_angle(hs - delta)))]
+    call, keep the best, refine by Newton's method (optimistix) on
+    `holonomy = delta`. Returns `s` in [-pi/2, pi/2]."""
+    x = holonomy_search_x(delta, radius)
+    return jnp.where(x < 0, -1.0, 1.0) * B.step2b_l(jnp.abs(x))
 
-    def fn(s, args):
-        s = jnp.clip(s, -B.HALF_PI, B.HALF_PI)
-        return wrap_angle(B.loop_holonomy(s, radius) - delta)
 
+def holonomy_search_x(delta: Array, radius: Array) -> Array:
+    """`holonomy_search` in the polygon's signed parameter `x` (`B.loop_holonomy_x`,
+    the same loops): the family is explicit in `x`, so neither the grid nor Newton's
+    iterations nest a root find of `l -> x`. Returns `x` in [-pi/2, pi/2]."""
+    xs = jnp.linspace(-B.HALF_PI, B.HALF_PI, GRID, dtype=delta.dtype)
+    hs = jax.vmap(lambda x: B.loop_holonomy_x(x, radius))(xs)
+    i = jnp.argmin(jnp.abs(wrap_angle(hs - delta)))
+
+    def fn(x, args):
+        x = jnp.clip(x, -B.HALF_PI, B.HALF_PI)
+        return wrap_angle(B.loop_holonomy_x(x, radius) - delta)
+
+    # The holonomy increases with x, so the root lies between the best grid point's
+    # neighbours (no wrap of the angle that close to it): bisection (optimistix)
+    # needs no derivative, hence no jvp or linear solve in the program, and halves
+    # the bracket to round-off in ~50 of its 80 steps.
     tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
+    lower = xs[jnp.maximum(i - 1, 0)]
+    upper = xs[jnp.minimum(i + 1, GRID - 1)]
     sol = optx.root_find(
-        fn, optx.Newton(rtol=tol, atol=tol), best, max_steps=60, throw=False
+        fn,
+        optx.Bisection(rtol=tol, atol=tol),
+        xs[i],
+        options=dict(lower=lower, upper=upper),
+        max_steps=80,
+        throw=False,
     )
     return jnp.clip(sol.value, -B.HALF_PI, B.HALF_PI)
 
@@ -80,19 +99,25 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     # Lemma 4.1 squares while the distance is >= pi/2, then one Step 2B polygon.
     bf = sphere.embed(pf.u1, pf.chart1)
     bf = bf / safe_norm(bf)
-    square = B.step2b_polygon(jnp.asarray(B.HALF_PI, dtype), radius)
-    polys = []
-    for _ in range(2):
+    # (x = pi/2 is the square: no root find)
+    square = B.polygon_from_x(jnp.asarray(B.HALF_PI, dtype), radius)
+
+    def lemma_square(R, _):
         bc = B.contact_body_point(R)
-        d = jnp.arccos(jnp.clip(jnp.dot(bc, bf), -1.0, 1.0))
+        d = jnp.arccos(jnp.clip(B.dot(bc, bf), -1.0, 1.0))
         use = d >= B.HALF_PI
         target = B.toward(bc, bf, jnp.asarray(B.HALF_PI, dtype))
         P = B.aim_polygon(R, square, target, radius, b)
         P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
         R = jnp.where(use, B.roll_polygon(R, P, radius), R)
-        polys.append(P)
+        return R, P
+
+    # At most two squares (the contact point is at most pi from u1^f): one scan
+    # body in the program, not two copies.
+    R, squares = jax.lax.scan(lemma_square, R, None, length=2)
+    polys = [squares[0], squares[1]]
     bc = B.contact_body_point(R)
-    l = jnp.arccos(jnp.clip(jnp.dot(bc, bf), -1.0, 1.0))
+    l = jnp.arccos(jnp.clip(B.dot(bc, bf), -1.0, 1.0))
     use = l > (1e-13 if dtype == jnp.float64 else 1e-6)
     P = B.aim_polygon(R, B.step2b_polygon(l, radius), bf, radius, b)
     P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
@@ -102,8 +127,8 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     # Step 3: a loop with closed plane and ball traces whose holonomy is the rest.
     psi = _psi_in_chart(sphere, R, pf.u1, pf.chart1)
     delta = wrap_angle(pf.psi - psi)
-    s3 = holonomy_search(delta, radius)
-    loop = B.step3_loop(R, jnp.abs(s3), s3, radius, b)
+    x3 = holonomy_search_x(delta, radius)
+    loop = B.step3_loop_x(R, x3, radius, b)
     use = jnp.abs(delta) > (1e-14 if dtype == jnp.float64 else 1e-6)
     loop = jnp.where(use, loop, jnp.broadcast_to(b[None, :], loop.shape))
     R = jnp.where(use, B.roll_polygon(R, loop, radius), R)
