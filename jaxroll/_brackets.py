@@ -40,18 +40,20 @@ class LieBracket(eqx.Module):
         # Three evaluations, not four: Y(p) is the primal of Y's jvp (nested
         # brackets multiply the saving, in tracing and in the program's size).
         x = X(p)
-        self._check(p, x, "X")
+        if x.shape != p.shape:
+            # (the error path only: Y's shape for the message)
+            _shape_error(p, x.shape, jax.eval_shape(Y, p).shape)
         y, dy_x = jax.jvp(Y, (p,), (x,))
-        self._check(p, y, "Y")
+        if y.shape != p.shape:
+            _shape_error(p, x.shape, y.shape)
         return dy_x - jax.jvp(X, (p,), (y,))[1]
 
-    @staticmethod
-    def _check(p, v, name):
-        if v.shape != p.shape:
-            raise ValueError(
-                "lie_bracket: both vector fields must return a tangent vector of the "
-                f"point's shape {p.shape}, got {v.shape} from {name}."
-            )
+
+def _shape_error(p, x_shape, y_shape):
+    raise ValueError(
+        "lie_bracket: both vector fields must return a tangent vector of the "
+        f"point's shape {p.shape}, got {x_shape} and {y_shape}."
+    )
 
 
 def lie_bracket(X: Callable, Y: Callable) -> LieBracket:
