@@ -379,8 +379,9 @@ def test_batched_equals_one_at_a_time_and_isolates_bad_elements(fourier_lift):
 
 def test_max_steps_is_a_result_code():
     sq = curves.Polyline(jnp.asarray([[0, 0], [1, 0], [1, 1], [0, 0.0]]))
+    # The general route (a ball-plane polygon's default route is closed form).
     traj = eqx.filter_jit(jr.lift)(
-        BALL_PLANE, jnp.zeros(5), sq, max_steps=3, throw=False
+        BALL_PLANE, jnp.zeros(5), sq, max_steps=3, throw=False, route="chart"
     )
     assert traj.result == jr.RESULTS.max_steps
     assert jr.result_name(traj.result) == "max_steps"
