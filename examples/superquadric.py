@@ -5,7 +5,8 @@ library builds its atlas (six central-projection charts) and its geometry from t
 function's gradient and Hessian. This script prints the curvatures at a few points,
 rolls a ball of radius 0.3 along a path that crosses from the `+x` chart into the `+y`
 chart, checks the motion for slip and spin from the poses alone (`jr.pose_check`),
-and (without `--small`) plans a rolling path to a target configuration.
+and (without `--small`) plans a rolling path on the plane for the superquadric with
+`e1 = e2 = 1` (strictly convex; about 4 CPU-minutes to compile and run).
 
     python examples/superquadric.py [--small]
 """
@@ -61,13 +62,16 @@ def main(argv=None):
         "end_error": end_error,
     }
     if not args.small:
-        pf = jnp.asarray([0.3, -0.2, 0.5, 0.3, 1.0])
-        plan = jr.plan(pair, p0, pf)
-        pcheck = jr.pose_check(pair, plan.trajectory, plan.corner_ts)
+        # A plan (the default planner for a strictly convex body on the plane): the
+        # superquadric with e1 = e2 = 1 through the same implicit route.
+        egg = jr.ContactPair(jr.Superquadric(1.0, 0.8, 1.3, 1.0, 1.0), jr.Plane())
+        p0 = jr.Config(jnp.asarray([0.2, 0.1, 0.0, 0.0, 0.0]), (4, 0))
+        pf = jr.Config(jnp.asarray([-0.1, 0.3, 1.0, 0.5, 0.7]), (4, 0))
+        plan = jr.plan(egg, p0, pf)
+        pcheck = jr.pose_check(egg, plan.trajectory, plan.corner_ts)
         print(
-            f"plan to {np.asarray(pf).tolist()}: {plan.status}, error "
-            f"{float(plan.error):.1e}, length {float(plan.length):.3f}, max slip "
-            f"{float(pcheck.max_slip):.1e}"
+            f"plan on the plane to {np.asarray(pf.coords).tolist()}: {plan.status}, "
+            f"error {float(plan.error):.1e}, max slip {float(pcheck.max_slip):.1e}"
         )
         out["plan_status"] = plan.status
     return out

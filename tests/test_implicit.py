@@ -291,6 +291,23 @@ def test_lift_on_superquadric_rolls_without_slip(superquadric_lift):
     )
 
 
+@pytest.mark.slow
+def test_plan_superquadric_on_plane():
+    """The default planner for a strictly convex body on the plane
+    (`jr.ConvexPlanePlanner`) on a superquadric (e1 = e2 = 1, so strictly convex,
+    through the implicit route): converged, no slip or spin, at the target."""
+    pair = jr.ContactPair(jr.Superquadric(1.0, 0.8, 1.3, 1.0, 1.0), jr.Plane())
+    assert isinstance(jr.default_planner(pair), jr.ConvexPlanePlanner)
+    p0 = jr.Config(jnp.asarray([0.2, 0.1, 0.0, 0.0, 0.0]), (4, 0))
+    pf = jr.Config(jnp.asarray([-0.1, 0.3, 1.0, 0.5, 0.7]), (4, 0))
+    plan = jr.plan(pair, p0, pf)
+    assert plan.status == "converged"
+    check = jr.pose_check(pair, plan.trajectory, plan.corner_ts)
+    assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
+    end = jr.Config(plan.trajectory.final_state, plan.trajectory.final_charts)
+    np.testing.assert_allclose(pair.pose(end), pair.pose(pf), atol=1e-8)
+
+
 def test_bad_inputs():
     with pytest.raises(ValueError, match="must return a scalar"):
         jr.ImplicitSurface(lambda x: x**2 - 1)
