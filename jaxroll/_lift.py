@@ -483,8 +483,10 @@ def lift(
       quaternion with diffrax (`solver`, `rtol`, `atol`, ... as above; no chart
       coordinates, so no poles and no chart switches), the same `Trajectory` with
       charts chosen by the `chart_margin` rule and `psi` continued along the saved
-      rows and a fixed grid of intermediate ones (a smooth curve with end-only saves:
-      the final `psi` modulo 2 pi, the closest to `p0`'s);
+      rows and a fixed grid of intermediate ones. A smooth curve saved at its end
+      points only (`n_save` 1 or 2, as `jr.holonomy` does) stays on the chart ODE
+      under `"auto"`: the rotation route would know its final `psi` only modulo
+      2 pi (`"rotation"` forces it, giving the value closest to `p0`'s);
       `"chart"` forces the general chart ODE; `"rotation"` forces the SO(3) route
       (ValueError naming why when the pair has none). `jaxroll._rotation_lift`.
 
@@ -555,7 +557,8 @@ def lift(
         tols = (_as_option(x, dtype) for x in (rtol, atol, curve_tol))
         traj = disk_lift_program(pair, p0, curve, ts, *tols, max_steps)
         return raise_if_failed(traj, traj.result, "lift: ", throw)
-    if use_rotation_route(pair, route, stepsize_controller):
+    cb = 0 if on == "obj1" else 1
+    if use_rotation_route(pair, route, stepsize_controller, curve, cb, ends):
         program = rotation_program
     else:
         program = _lift_program

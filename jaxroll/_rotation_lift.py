@@ -466,13 +466,25 @@ def rotation_program(
 ROUTES = ("auto", "chart", "rotation")
 
 
-def use_rotation_route(pair: ContactPair, route: str, stepsize_controller) -> bool:
+def use_rotation_route(
+    pair: ContactPair,
+    route: str,
+    stepsize_controller,
+    curve=None,
+    cb: int = 1,
+    ends: tuple[int, ...] | None = None,
+) -> bool:
     """The one dispatch point of `jr.lift`'s routes (trace time, static): whether
     `route` (`"auto"`, `"chart"`, `"rotation"`) sends this lift to
     `rotation_program`. `"auto"` takes the rotation route when the pair has one
-    (`rotation_route_reason`) and the step-size control is the default adaptive one
-    (a given `stepsize_controller`, e.g. fixed steps, keeps the chart ODE);
-    `"rotation"` raises ValueError naming why when the pair has none."""
+    (`rotation_route_reason`), the step-size control is the default adaptive one
+    (a given `stepsize_controller`, e.g. fixed steps, keeps the chart ODE) and psi
+    can be continued exactly as the chart route continues it: always for a polygon
+    on a flat obj2 (closed form on a grid), and for a smooth curve only when interior
+    save times are given (with end points only, the rotation route knows psi modulo
+    2 pi, which would change `jr.holonomy`'s reading of large loops, so `"auto"` keeps
+    the chart ODE there; `route="rotation"` still takes it, with psi the value
+    nearest p0's). `"rotation"` raises ValueError naming why when the pair has none."""
     if route not in ROUTES:
         raise ValueError(
             f'lift: `route` must be "auto", "chart" or "rotation", got {route!r}.'
@@ -493,4 +505,7 @@ def use_rotation_route(pair: ContactPair, route: str, stepsize_controller) -> bo
                 "route='chart' (or 'auto') for this pair."
             )
         return True
-    return reason is None and stepsize_controller is None
+    if reason is not None or stepsize_controller is not None:
+        return False
+    polygon = isinstance(curve, Polyline) and cb == 1 and pair.obj2.flat
+    return polygon or ends is None
