@@ -536,11 +536,22 @@ def test_long_calls_take_a_progress_meter(capsys):
     assert out[0] == "0.00%" and out[-1] == "100.00%"
     with pytest.raises(TypeError, match="progress_meter"):
         jr.controllability(pair, num_samples=4, progress_meter=True)
-    # A plan hands the meter to its lift (diffrax's own meter inside the program).
+    # A lift hands the meter to diffrax (its own meter inside the program). A
+    # ball-plane plan takes the meter too; its polygons are lifted in closed form
+    # (the rotation route: no solver steps), so its meter has nothing to show.
+    square = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5]]))
+    jr.lift(
+        pair,
+        jnp.zeros(5),
+        square,
+        route="chart",
+        progress_meter=diffrax.TextProgressMeter(minimum_increase=0.0),
+    )
+    out = capsys.readouterr().out.split()
+    assert out[0] == "0.00%" and out[-1] == "100.00%"
     pf = jnp.array([0.5, 1.0, 2.0, -1.0, 0.3])
     res = jr.plan(
         pair, jnp.zeros(5), pf, n_save=5, progress_meter=diffrax.TextProgressMeter()
     )
     assert res.status == "converged"
-    out = capsys.readouterr().out.split()
-    assert out[0] == "0.00%" and out[-1] == "100.00%"
+    assert float(res.error) < 1e-9

@@ -406,12 +406,18 @@ def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
 
     HOOK_CALLS.clear()
-    traj = jr.lift(mine, p0, curve, n_save=201)
+    traj = jr.lift(mine, p0, curve, n_save=201, route="chart")
     assert "geometry" in HOOK_CALLS and "frame" in HOOK_CALLS
-    traj_ref = jr.lift(ref, p0, curve, n_save=201)
+    traj_ref = jr.lift(ref, p0, curve, n_save=201, route="chart")
     np.testing.assert_allclose(traj.poses, traj_ref.poses, atol=1e-9)
     check = jr.pose_check(mine, traj, curve.jump_ts)
     assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
+    # The ball declares `sphere_radius`, so the default route is the rotation one,
+    # which reads the user's frames (charts and psi) and gives the same poses.
+    HOOK_CALLS.clear()
+    traj_rot = jr.lift(mine, p0, curve, n_save=201)
+    assert "frame" in HOOK_CALLS
+    np.testing.assert_allclose(traj_rot.poses, traj_ref.poses, atol=1e-9)
 
     HOOK_CALLS.clear()
     gv = jr.growth_vector(mine, p0)
