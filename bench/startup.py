@@ -456,6 +456,7 @@ def main(argv=None) -> int:
             "results": flat_rows(results, len(labels) > 1),
             "cells": results,
             "raw": raw,
+            "failed": failures,
             "markdown": table,
             "load_average_at_end": os.getloadavg(),
         }
@@ -463,6 +464,7 @@ def main(argv=None) -> int:
         Path(args.out).write_text(json.dumps(out, indent=2))
         return table
 
+    failures: dict = {}
     with tempfile.TemporaryDirectory(prefix="jaxroll-startup-") as tmp:
         tmp = Path(tmp)
         for rnd in range(repeat):
@@ -473,7 +475,13 @@ def main(argv=None) -> int:
                         shutil.rmtree(d, ignore_errors=True)
                         d.mkdir()
                     for state in ("empty", "warm"):
-                        rec = run_row(row, path, cache, work, n_lie)
+                        try:
+                            rec = run_row(row, path, cache, work, n_lie)
+                        except SystemExit as e:  # a row that fails in one tree is
+                            # recorded as failed there; the others still run
+                            failures.setdefault(label, {})[row] = str(e)[-2000:]
+                            print(f"round {rnd} {label} {row}: FAILED", flush=True)
+                            break
                         raw[label][row][state].append(rec)
                         print(
                             f"round {rnd} {label:10s} {row:22s} {state:5s} "
