@@ -71,3 +71,18 @@ def raises_structure(exception, match: str):
     return pytest.raises(
         (exception, TypeCheckError), match=f"(?:{match})|Type-check error"
     )
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop every compiled program after each test module. One `pytest` process
+    compiles thousands of XLA programs, and each loaded CPU executable holds memory
+    mappings: near the end of the suite, XLA's compiler crashed (a segfault, and once
+    an abort) in the same late test twice, which passes alone. Clearing JAX's caches
+    per module keeps the process small; programs shared within a module stay shared.
+    """
+    yield
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
