@@ -143,8 +143,8 @@ class _Rolling(eqx.Module):
                 rest = (dp2[0], dp2[1])
         return (dq[0], dq[1], dq[2], dq[3], *rest, safe_norm(dp))
 
-    def row(self, t, y) -> tuple[Array, Array, Array, Array, Array]:
-        """`(quaternion, p1, p2, w_b, s)` at `t` from the ODE state `y` (a tuple)."""
+    def row(self, t, y) -> tuple[Array, Array | None, Array, Array, Array]:
+        """`(quaternion, p1, p2, w_b, s)` at `t` from the ODE state `y` (a tuple); `p1` is None when the curve lies on obj1."""
         q = jnp.stack(y[:4])
         q = q / jnp.sqrt(jnp.sum(q * q))
         p, dp = self.point_velocity(t)
