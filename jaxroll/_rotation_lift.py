@@ -160,7 +160,7 @@ class _Rolling(eqx.Module):
         return q, p, p2, wb, y[-1]
 
 
-def _polygon_rows(rolling: _Rolling, q0: Array, ts: Array):
+def _polygon_rows(rolling: _Rolling, q0: Array, ts: Array | np.ndarray):
     """The exact lift of a `Polyline` on a flat obj2 at the times `ts` (N,): segment
     `j` (plane displacement `d_j` over `[knot_j, knot_j+1]`) is the rotation
     `exp(k e_z x d_j)`; rows `(quaternion, None, p2, w_b, s)` as `_Rolling.row`."""
