@@ -264,8 +264,13 @@ class _RollProblem(eqx.Module):
         w, v = self.commands(t, p)
         dp = self.pair.velocity(p, w, v, check=False)
         du2 = dp[-3:-1]
-        metric = self.pair.obj2.local_geometry(p.u2, p.chart2).metric
-        ds = safe_norm(metric @ du2)
+        # The speed of the contact point over obj2, |f2_u du2| (= |M2 du2|, M2 = E
+        # f2_u with E orthonormal): one first-order jvp of the embedding, not a
+        # second `local_geometry` (its second derivatives and forms), which XLA does
+        # not merge with the one inside `pair.velocity` (a quarter of a batched
+        # roll's cost; bench/bench_roll.py).
+        _, dx2 = jax.jvp(lambda q: self.pair.obj2.embed(q, p.chart2), (p.u2,), (du2,))
+        ds = safe_norm(dx2)
         bad = jnp.abs(v[2])
         if self.pair.is_disk:
             bad = bad + jnp.abs(w[0])

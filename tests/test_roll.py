@@ -131,6 +131,17 @@ def test_commanded_slip_and_spin_recovered(ball_ball):
     np.testing.assert_allclose(v_rec[:, :2], v_cmd, atol=1e-7)
     np.testing.assert_allclose(v_rec[:, 2], 0.0, atol=1e-7)
     assert np.max(np.abs(w_rec[:, 2])) > 0.4  # it really spins
+    # The length of the contact point's path on the curved obj2 (radius 2): the sum
+    # of the chords between its sampled points in R^3 (error O(h^2), ~8e-7 here),
+    # and its Richardson extrapolation from steps h and 2h at the end.
+    x2 = np.asarray(
+        jax.vmap(ball_ball.obj2.embed)(traj.states[:, 2:4], traj.charts[:, 1])
+    )
+    chords = lambda x: np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))
+    np.testing.assert_allclose(traj.length[1:], chords(x2), rtol=2e-6, atol=1e-12)
+    extrapolated = (4 * chords(x2)[-1] - chords(x2[::2])[-1]) / 3
+    np.testing.assert_allclose(traj.final_length, extrapolated, rtol=1e-9)
+    assert extrapolated > 0.4
 
 
 # ------------------------------------------------ pure rolling = a lift
