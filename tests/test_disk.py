@@ -219,3 +219,42 @@ def test_example_disk_plan():
     assert out["status"] == "converged" and out["error"] < 1e-9
     assert out["slip"] < 1e-5
     np.testing.assert_allclose(out["rim"], 4 * np.pi, atol=1e-9)
+
+
+def test_disk_plan_keeps_to_a_region_of_the_table():
+    """`region2` for the disk: the default plan's circle leaves the box around start
+    and target, the planner's variants (circle at the start / after the straight
+    roll / at the end, either side, short or long) find one inside; every rolled
+    sample is checked against the box here with NumPy, and a box too thin for any
+    circle is reported as "region_unreachable"."""
+    disk = jr.ContactPair(jr.Disk(0.7), jr.Plane())
+    p0, pf = jnp.zeros(4), jnp.array([1.0, 2.0, -1.0, 0.5])
+    lo, hi = np.array([-0.3, -1.05]), np.array([2.05, 0.05])
+    free = jr.plan(disk, p0, pf)
+    xy = np.asarray(free.trajectory.states[:, 1:3])
+    assert not np.all((xy > lo) & (xy < hi)), "the default plan must leave the box"
+
+    res = jr.plan(disk, p0, pf, region2=jr.ChartBox(0, lo, hi))
+    assert res.status == "converged", res.message
+    assert float(jr.config_error(disk, res.trajectory.final, pf)) < 1e-9
+    xy = np.asarray(res.trajectory.states[:, 1:3])
+    assert np.all((xy > lo) & (xy < hi))
+    assert jr.pose_check(disk, res.trajectory, res.corner_ts).max_slip < 1e-6
+    # The same rim change on a circle on the other side: the same rolled length.
+    np.testing.assert_allclose(res.length, free.length, rtol=1e-12)
+
+    # A ball that holds the default plan keeps it.
+    ball = jr.SurfaceBall(jnp.array([1.0, -0.5, 0.0]), 1.6)
+    same = jr.plan(disk, p0, pf, region2=ball)
+    assert same.status == "converged"
+    np.testing.assert_allclose(same.trajectory.states, free.trajectory.states)
+
+    thin = jr.ChartBox(0, (-0.01, -1.01), (2.01, 0.01))
+    bad = jr.plan(disk, p0, pf, region2=thin)
+    assert bad.status == "region_unreachable"
+    assert bad.result == jr.RESULTS.region_unreachable
+
+    with pytest.raises(ValueError, match="region1"):
+        jr.plan(disk, p0, pf, region1=jr.ChartBox(0, (-1, -1), (1, 1)))
+    with pytest.raises(ValueError, match="objective"):
+        jr.plan(disk, p0, pf, objective="length")

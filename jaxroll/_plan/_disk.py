@@ -18,18 +18,30 @@ The pieces are a `jr.PiecewiseConstant` command `omega = (0, -u1', psi')` rolled
 by `jr.roll` (so the trajectory is integrated and checked like any commanded
 motion), timed by their motion (rolled length plus `r` times the turned angle), so no
 stretch of the time axis is without motion.
+
+With a region of the plane (`jr.plan(..., region2=)`: the part of the table the
+contact point must stay in), the planner searches twelve variants of the same four
+pieces: the circle driven at the start, after the straight roll or at the very end;
+forwards or backwards (the short circle, or the long one of rim change `du1 -+ 2 pi`
+on the other side); steered left or right. Each variant's contact path (the straight
+segment and the circle, in closed form) is checked against the region at 65 points,
+the shortest variant inside is rolled out, and its rolled samples are checked again;
+when no variant stays inside, the plan says `region_unreachable`.
 """
 
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from .._contact import ContactPair
 from .._curves import Polyline
+from .._results import RESULTS
 from .._roll import PiecewiseConstant, roll
 from .._types import Plan, Segment
 from ._plan import AbstractPlanner, _finish, _validate
+from ._region import check_region
 
 
 def _wrap(a):
@@ -69,12 +81,13 @@ def disk_pieces(radius, p0, pf):
     return deltas, turns, motion, psi2
 
 
-def _circle_path(radius, start, heading, du1, n: int = 33):
+def _circle_path(radius, start, heading, du1, n: int = 33, steer=None):
     """Plane vertices (n, 2) of the circle driven with rim change `du1` and
-    steering 2 pi from `start` with heading `heading` (constant inputs: `(x, y)' =
-    r a (cos psi, -sin psi)`, `psi' = b`)."""
+    steering `steer` (default 2 pi) from `start` with heading `heading` (constant
+    inputs: `(x, y)' = r a (cos psi, -sin psi)`, `psi' = b`)."""
     s = jnp.linspace(0.0, 1.0, n, dtype=start.dtype)
-    a, b = du1, 2 * jnp.pi
+    a = du1
+    b = 2 * jnp.pi if steer is None else steer
     rho = radius * a / b
     ph = heading + b * s
     return start[None, :] + rho * jnp.stack(
@@ -82,11 +95,64 @@ def _circle_path(radius, start, heading, du1, n: int = 33):
     )
 
 
+# The circle's place among the pieces (turn1, drive, circle, turn4): after the
+# straight roll (the default), at the start, or at the end.
+_ORDERS = ((0, 1, 2, 3), (2, 0, 1, 3), (0, 1, 3, 2))
+_N_CHECK = 33  # closed-form points per piece checked against a region
+
+
+def _candidates(r, p0, pf):
+    """The twelve variants of the four pieces: `(deltas, turns, motion)` (12, 4)
+    each in driving order, and each variant's contact path on the plane (12, 65, 2):
+    the straight segment then the circle. Variant 0 is the plan without a region."""
+    deltas, turns, _, psi2 = disk_pieces(r, p0, pf)
+    start, target = p0[1:3], pf[1:3]
+    du1 = deltas[2]
+    long = du1 - jnp.where(du1 > 0, 2 * jnp.pi, -2 * jnp.pi)
+    long = jnp.where(du1 != 0, long, 0.0)
+    headings = (psi2, p0[3], psi2 + turns[3])
+    places = (target, start, target)
+    line = (
+        start[None, :]
+        + jnp.linspace(0.0, 1.0, _N_CHECK, dtype=r.dtype)[:, None]
+        * (target - start)[None, :]
+    )
+    rows_d, rows_t, paths = [], [], []
+    for c_du1 in (du1, long):
+        for steer in (2 * jnp.pi, -2 * jnp.pi):
+            for order, heading, place in zip(_ORDERS, headings, places, strict=True):
+                d = deltas.at[2].set(c_du1)
+                t = turns.at[2].set(jnp.where(c_du1 != 0, steer, 0.0))
+                rows_d.append(d[jnp.asarray(order)])
+                rows_t.append(t[jnp.asarray(order)])
+                circle = _circle_path(r, place, heading, c_du1, _N_CHECK, steer)
+                paths.append(jnp.concatenate([line, circle]))
+    deltas_c, turns_c = jnp.stack(rows_d), jnp.stack(rows_t)
+    motion = r * jnp.abs(deltas_c) + r * jnp.abs(turns_c)
+    return deltas_c, turns_c, motion, jnp.stack(paths)
+
+
+def _region_ok(pair, region2, points):
+    """Whether every contact point (N, 2) of the plane is inside `region2`."""
+    m = jax.vmap(lambda q: region2.margin(pair.obj2, q, 0))(points)
+    return jnp.all(m > 0)
+
+
 @eqx.filter_jit
-def _disk_plan_program(planner, pair, p0, pf):
+def _disk_plan_program(planner, pair, p0, pf, region2=None):
     rtol, atol, tol, n_save, max_steps = planner._options(p0.coords.dtype)
     r = pair.obj1.radius.astype(p0.coords.dtype)
-    deltas, turns, motion, heading = disk_pieces(r, p0.coords, pf.coords)
+    deltas_c, turns_c, motion_c, paths = _candidates(r, p0.coords, pf.coords)
+    if region2 is None:
+        pick = jnp.zeros((), jnp.int32)
+        feasible = jnp.asarray(True)
+    else:
+        ok = jax.vmap(lambda pts: _region_ok(pair, region2, pts))(paths)
+        cost = jnp.where(ok, jnp.sum(motion_c, axis=1), jnp.inf)
+        # The shortest variant inside (the first, the default plan, on ties).
+        pick = jnp.where(jnp.any(ok), jnp.argmin(cost), 0).astype(jnp.int32)
+        feasible = jnp.any(ok)
+    deltas, turns, motion = deltas_c[pick], turns_c[pick], motion_c[pick]
     total = jnp.sum(motion)
     moving = total > 0
     share = jnp.where(moving, motion / jnp.where(moving, total, 1.0), 0.25)
@@ -110,10 +176,8 @@ def _disk_plan_program(planner, pair, p0, pf):
         max_steps=max_steps,
         throw=False,
     )
-    start = p0.coords[1:3]
-    mid = pf.coords[1:3]
-    straight = jnp.stack([start, mid])
-    circle = _circle_path(r, mid, heading, deltas[2])
+    straight = jnp.stack([p0.coords[1:3], pf.coords[1:3]])
+    circle = paths[pick, _N_CHECK:]
     length = r * jnp.sum(jnp.abs(deltas))
     plan = _finish(
         pair,
@@ -127,6 +191,15 @@ def _disk_plan_program(planner, pair, p0, pf):
         length,
         tol,
     )
+    if region2 is not None:
+        # Every rolled sample inside too (the closed-form check is at 65 points).
+        inside = feasible & _region_ok(pair, region2, traj.states[:, 1:3])
+        result = RESULTS.where(
+            (plan.result == RESULTS.successful) & ~inside,
+            RESULTS.region_unreachable,
+            plan.result,
+        )
+        plan = eqx.tree_at(lambda p: p.result, plan, result)
     return eqx.tree_at(lambda p: p.knots, plan, knots, is_leaf=lambda x: x is None)
 
 
@@ -145,12 +218,23 @@ class DiskPlanePlanner(AbstractPlanner):
     """
 
     def plan(
-        self, pair: ContactPair, p0: Any, pf: Any, *, progress_meter: Any = None
+        self,
+        pair: ContactPair,
+        p0: Any,
+        pf: Any,
+        *,
+        progress_meter: Any = None,
+        region2: Any = None,
     ) -> Plan:
+        """The plan from `p0` to `pf` (coords (4,) or `jr.Config`); `region2`: a
+        region of the plane (`jr.ChartBox` of chart 0, `jr.SurfaceBall`) the
+        contact point must stay in (status "region_unreachable" when none of the
+        twelve variants stays inside)."""
         if not isinstance(pair, ContactPair) or not pair.is_disk:
             raise ValueError(
                 "plan: DiskPlanePlanner plans for jr.ContactPair(jr.Disk(r), "
                 "jr.Plane()) only; use jr.default_planner(pair) for other pairs."
             )
+        region2 = check_region(region2, "region2")
         p0, pf = _validate(pair, p0, "p0"), _validate(pair, pf, "pf")
-        return _disk_plan_program(self, pair, p0, pf)
+        return _disk_plan_program(self, pair, p0, pf, region2)

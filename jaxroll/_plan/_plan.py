@@ -614,7 +614,9 @@ def plan(
       `jr.SurfaceBall`) the contact point must stay in: a planned path that leaves
       one is re-optimised with the region as a constraint (`jr.shorten`'s
       machinery), and every sample of the returned trajectory is inside, else the
-      status is "region_unreachable" (`RESULTS.region_unreachable`).
+      status is "region_unreachable" (`RESULTS.region_unreachable`). For
+      `jr.Disk` on the plane, `region2` only (the disk's contact point runs round
+      its rim): `jr.DiskPlanePlanner` searches its own variants (see its docs).
     - `objective`: None (the planner's path) or `"length"`: the path shortened by
       `jr.shorten` (same ends, shorter rolled length).
 
@@ -630,10 +632,45 @@ def plan(
         result.status, result.error
         jr.plan(pair, jnp.zeros(5), result.pf, planner=jr.ShootingPlanner())
     """
-    out = _planner_for(pair, planner, options, "plan").plan(
-        pair, p0, pf, progress_meter=progress_meter
-    )
+    chosen = _planner_for(pair, planner, options, "plan")
+    if pair.is_disk:
+        return _disk_plan(
+            chosen, pair, p0, pf, progress_meter, region1, region2, objective
+        )
+    out = chosen.plan(pair, p0, pf, progress_meter=progress_meter)
     return _post_step(pair, out, region1, region2, objective, options, "plan")
+
+
+def _disk_plan(planner, pair, p0, pf, meter, region1, region2, objective):
+    """`jr.plan` for the disk: its planner searches its own variants for a region
+    of the plane (`region2`); the disk's contact point runs round its rim, so it
+    takes no `region1`, and its four pieces are not shortened further."""
+    from ._disk import DiskPlanePlanner
+
+    if objective not in (None, "length"):
+        raise ValueError(
+            f'plan: `objective` must be None or "length", got {objective!r}.'
+        )
+    if objective is not None:
+        raise ValueError(
+            'plan: objective="length" (jr.shorten) is for pairs of surfaces; a '
+            "jr.Disk plan is already four constant pieces (turn, roll straight, "
+            "one circle of length at most pi r, turn)."
+        )
+    if region1 is not None:
+        raise ValueError(
+            "plan: `region1` is a region of obj1's surface; the disk's contact "
+            "point runs round its rim (one coordinate), so a disk takes no region1. "
+            "Use region2 (a region of the plane)."
+        )
+    if region2 is None:
+        return planner.plan(pair, p0, pf, progress_meter=meter)
+    if not isinstance(planner, DiskPlanePlanner):
+        raise ValueError(
+            f"plan: region2 for the disk needs jr.DiskPlanePlanner, got "
+            f"{type(planner).__name__}."
+        )
+    return planner.plan(pair, p0, pf, progress_meter=meter, region2=region2)
 
 
 def _post_step(pair, out, region1, region2, objective, options, who):
