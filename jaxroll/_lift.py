@@ -872,7 +872,8 @@ def _lift_many_jit(
     """Order by work estimate, pad, chunk, lift, restore the order: one program."""
     if p0s.coords.ndim == 1:
         p0s = Config(
-            jnp.broadcast_to(p0s.coords, (B, 5)), jnp.broadcast_to(p0s.charts, (B, 2))
+            jnp.broadcast_to(p0s.coords, (B,) + p0s.coords.shape),
+            jnp.broadcast_to(p0s.charts, (B, 2)),
         )
     per = n_dev * chunk
     Bp = -(-B // per) * per
@@ -923,7 +924,7 @@ def lift_many(
 
     - `pair`: one `jr.ContactPair` for the whole batch.
     - `p0`: one configuration for all curves, or a batch: `Config` with `coords`
-      (B, 5) and `charts` (B, 2), or an array (B, 5).
+      (B, 5) and `charts` (B, 2), or an array (B, 5) ((B, 4) for the disk).
     - `curves`: a batched curve (every array field with a leading axis B, e.g.
       `eqx.filter_vmap(jr.curves.Polyline)(vertices)` for vertices (B, V, 2)) or a
       list of curves of one kind and shape.
@@ -958,12 +959,14 @@ def lift_many(
     else:
         coords = as_float(p0)
         charts = jnp.zeros(coords.shape[:-1] + (2,), jnp.int32)
-    if coords.ndim == 1 and coords.shape == (5,) and charts.shape == (2,):
+    n = pair.dim  # 5, or 4 for the disk
+    if coords.ndim == 1 and coords.shape == (n,) and charts.shape == (2,):
         pass  # broadcast inside the jitted program
-    elif coords.shape != (B, 5) or charts.shape != (B, 2):
+    elif coords.shape != (B, n) or charts.shape != (B, 2):
         raise ValueError(
-            f"lift_many: p0 must be one configuration or a batch of {B}, got coords "
-            f"{coords.shape} and charts {charts.shape}."
+            f"lift_many: p0 must be one configuration (coords ({n},)) or a batch of "
+            f"{B} (coords ({B}, {n}), charts ({B}, 2)), got coords {coords.shape} "
+            f"and charts {charts.shape}."
         )
     if ts is None:
         ts = np.linspace(0.0, 1.0, int(n_save))

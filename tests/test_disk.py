@@ -258,3 +258,28 @@ def test_disk_plan_keeps_to_a_region_of_the_table():
         jr.plan(disk, p0, pf, region1=jr.ChartBox(0, (-1, -1), (1, 1)))
     with pytest.raises(ValueError, match="objective"):
         jr.plan(disk, p0, pf, objective="length")
+
+
+def test_disk_lift_many_matches_a_loop_of_lifts():
+    """`jr.lift_many` for the disk (configurations (B, 4)): the same end states as
+    one `jr.lift` per element, and the closed form (a unit square's two sides: the
+    rim turns by the rolled length 2 over r, the heading by -pi/2 at the corner)."""
+    disk = jr.ContactPair(jr.Disk(0.7), jr.Plane())
+    square = jr.curves.Polyline(jnp.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]))
+    p0s = jnp.zeros((3, 4)).at[:, 0].set(jnp.array([0.0, 0.3, 0.6]))
+    many = jr.lift_many(disk, p0s, [square] * 3, n_save=5)
+    for i in range(3):
+        one = jr.lift(disk, p0s[i], square, n_save=5)
+        np.testing.assert_allclose(many.final_state[i], one.final_state, atol=1e-12)
+    expect = np.stack(
+        [
+            np.asarray(p0s[:, 0]) + 2 / 0.7,
+            np.ones(3),
+            np.ones(3),
+            -np.pi / 2 * np.ones(3),
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(many.final_state, expect, atol=1e-7)
+    with pytest.raises(ValueError, match=r"coords \(3, 4\)"):
+        jr.lift_many(disk, jnp.zeros((3, 5)), [square] * 3)
