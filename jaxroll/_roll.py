@@ -368,6 +368,11 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
     )
     ends = options[-1]
     dtype = p0.coords.dtype
+    # The commands' structure is checked here, at trace time: outside the program
+    # tracing them again on every call cost more than a small batch's solve.
+    _command_shape(omega, "omega", ((3,),), dtype)
+    if v is not None:
+        _command_shape(v, "v", ((2,), (3,)), dtype)
     ts = jnp.asarray(ts, dtype)
     # The time span as Python numbers (static, as in `jr.lift`): diffrax's check of
     # its direction is then decided at trace time, not a host callback in the
@@ -478,15 +483,14 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
 _FRAMES = ("contact", "body1", "body2")
 
 
-def _prepare(pair, omega, v, t1, ts, n_save, frame, who, dtype):
-    """Trace-time checks shared by `roll` and `roll_many`: the commands, the time
-    span and the save times."""
+def _prepare(pair, omega, t1, ts, n_save, frame, who):
+    """Checks shared by `roll` and `roll_many` before the program: the pair, the
+    frame, the time span; returns the save times. (The commands' shapes are checked
+    when the program is traced, `_roll_program`.)"""
     if not isinstance(pair, ContactPair):
         raise TypeError(f"{who}: `pair` must be a jr.ContactPair, got {type(pair)}.")
     if frame not in _FRAMES:
         raise ValueError(f"{who}: `frame` must be one of {_FRAMES}, got {frame!r}.")
-    omega = _as_command(omega, "omega")
-    v = _as_command(v, "v")
     if omega is None:
         raise TypeError(
             f"{who}: `omega` is required (a callable of t or a (3,) array)."
@@ -511,7 +515,7 @@ def _prepare(pair, omega, v, t1, ts, n_save, frame, who, dtype):
                 f"{who}: `ts` must be increasing and lie in [0, t1] = [0, {float(t1)}], "
                 f"got {tc.tolist()}."
             )
-    return omega, v, ts
+    return ts
 
 
 def _ends(ts, t1):
@@ -630,10 +634,8 @@ def roll(
         raise TypeError(f"roll: `pair` must be a jr.ContactPair, got {type(pair)}.")
     p0 = pair.config(as_config(p0, pair.dim))
     dtype = p0.coords.dtype
-    omega, v, ts = _prepare(pair, omega, v, t1, ts, n_save, frame, "roll", dtype)
-    _command_shape(omega, "omega", ((3,),), dtype)
-    if v is not None:
-        _command_shape(v, "v", ((2,), (3,)), dtype)
+    omega, v = _as_command(omega, "omega"), _as_command(v, "v")
+    ts = _prepare(pair, omega, t1, ts, n_save, frame, "roll")
     options = _options(
         dtype,
         frame,
@@ -663,6 +665,9 @@ def _roll_many_program(pair, p0s, omega, v, ts, t1, options, chunk):
 
     def one(arrays):
         p, w, u = eqx.combine(arrays, static)
+        # A (B, d) array of constants becomes one command per element here, in the
+        # trace (built outside, a vmapped construction ran on every call).
+        w, u = _as_command(w, "omega"), _as_command(u, "v")
         return _roll_program.__wrapped__(pair, p, w, u, ts, t1, options)
 
     return jax.lax.map(one, arrays, batch_size=chunk)
@@ -670,7 +675,8 @@ def _roll_many_program(pair, p0s, omega, v, ts, t1, options, chunk):
 
 def _stack_commands(x, name: str, B: int):
     """A batch of commands: a list of commands (stacked), a (B, d) array of
-    constants, or a command whose every array has leading axis B."""
+    constants (returned as the array; `_roll_many_program` makes each row a
+    command), or a command whose every array has leading axis B."""
     if x is None:
         return None
     if isinstance(x, (list, tuple)):
@@ -691,7 +697,7 @@ def _stack_commands(x, name: str, B: int):
                 f"roll_many: a constant `{name}` must have shape (B, d) = ({B}, d), got "
                 f"{arr.shape}."
             )
-        return eqx.filter_vmap(_as_command, in_axes=(0, None))(arr, name)
+        return arr
     sizes = {
         a.shape[0] if a.ndim else -1
         for a in jax.tree_util.tree_leaves(eqx.filter(x, eqx.is_array))
@@ -784,13 +790,9 @@ def roll_many(
             f"charts (B, 2), got coords {coords.shape} and charts {charts.shape}."
         )
     dtype = coords.dtype
+    ts = _prepare(pair, omega, t1, ts, n_save, frame, "roll_many")
     omega = _stack_commands(omega, "omega", B)
     v = _stack_commands(v, "v", B)
-    _, _, ts = _prepare(pair, omega, v, t1, ts, n_save, frame, "roll_many", dtype)
-    one = lambda c: jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) else x, c)
-    _command_shape(one(omega), "omega", ((3,),), dtype)
-    if v is not None:
-        _command_shape(one(v), "v", ((2,), (3,)), dtype)
     options = _options(
         dtype,
         frame,

@@ -94,6 +94,11 @@ def test_command_structure_errors(ball_plane):
         jr.roll(ball_plane, p0, jnp.zeros(2))
     with pytest.raises(ValueError, match=r"omega\(t\)"):
         jr.roll(ball_plane, p0, lambda t: jnp.zeros(4))
+    # roll_many checks each element's command when its program is traced.
+    with pytest.raises(ValueError, match=r"omega\(t\)"):
+        jr.roll_many(ball_plane, jnp.zeros((2, 5)), jnp.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"v\(t\)"):
+        jr.roll_many(ball_plane, p0, jnp.zeros((2, 3)), jnp.zeros((2, 4)))
     with pytest.raises(ValueError, match="frame"):
         jr.roll(ball_plane, p0, jnp.zeros(3), frame="world")
     with pytest.raises(ValueError, match="t1"):
