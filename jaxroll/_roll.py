@@ -96,6 +96,10 @@ class PiecewiseConstant(eqx.Module):
         self.ts, self.values = _knots(ts, values, "PiecewiseConstant", 1)
 
     def __call__(self, t: ArrayLike) -> Float[Array, " d"]:
+        if self.ts.shape[0] == 1:
+            # A constant (as `jr.roll` makes of a (3,) array): no search, no gather
+            # in the vector field.
+            return self.values[0]
         k = jnp.searchsorted(self.ts, t, side="right") - 1
         return self.values[jnp.clip(k, 0, self.ts.shape[0] - 1)]
 
