@@ -11,9 +11,18 @@ near chart 0's equator of both bodies (no trajectory needs a chart change, so th
 plain solve is a fair reference). Both save only the end state; the end states agree
 to the tolerances (reported).
 
-Reported: trajectories/s (second call, median of `--repeat`), compile time (first
-call minus a second call), the machine load. Run: `python bench/bench_roll.py`
-(4096 trajectories; `--quick`: 256) -> bench/results/roll.json.
+A third row runs the same plain solve as `jax.lax.map` over chunks of 256 vmapped
+solves (`roll_many`'s default `chunk_size`): it separates the cost of jaxroll's
+bookkeeping from the effect of the batch layout (on the 2-core CPU of
+bench/results/roll.json, 256-wide chunks run faster than one 4096-wide vmap).
+
+Reported: trajectories/s (wall clock, median of `--repeat` rounds after the first
+call, each round calling every engine once in turn), the process CPU time of a
+call (median; steadier than wall time on a loaded machine), compile time (first
+call minus the median call), the mean and largest `num_steps`, the size of the
+optimised HLO (`as_text()` of a separate compile), the machine load. Run:
+`python bench/bench_roll.py` (4096 trajectories; `--quick`: 256) ->
+bench/results/roll.json.
 """
 
 import argparse
@@ -56,8 +65,9 @@ def commands(n: int, seed: int = 0):
     return jnp.asarray(p0), omega, jnp.asarray(slip)
 
 
-def plain_program(pair):
-    """`jax.vmap(diffrax.diffeqsolve)` of `pair.velocity` in charts (0, 0)."""
+def plain_program(pair, chunk=None):
+    """`jax.vmap(diffrax.diffeqsolve)` of `pair.velocity` in charts (0, 0) (or
+    `jax.lax.map` over chunks of `chunk` of it). Returns `(end states, num_steps)`."""
 
     def one(p0, omega, slip):
         v = jnp.concatenate([slip, jnp.zeros((1,), slip.dtype)])
@@ -78,28 +88,59 @@ def plain_program(pair):
             saveat=diffrax.SaveAt(t1=True),
             max_steps=4096,
         )
-        return sol.ys[-1]
+        return sol.ys[-1], sol.stats["num_steps"]
 
-    return eqx.filter_jit(eqx.filter_vmap(one))
+    if chunk is None:
+        return eqx.filter_jit(eqx.filter_vmap(one))
+
+    def chunked(p0, omega, slip):
+        return jax.lax.map(lambda a: one(*a), (p0, omega, slip), batch_size=chunk)
+
+    return eqx.filter_jit(chunked)
 
 
-def timed(fn, repeat):
-    t = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(repeat):
+def hlo_chars(fn, *args) -> int:
+    """Characters of the optimised HLO of `jax.jit(fn)` (a compile of its own)."""
+    return len(jax.jit(fn).lower(*args).compile().as_text())
+
+
+def timed(fns, repeat):
+    """First call of each engine (compile + run), then `repeat` rounds that call
+    every engine once in turn (so that a change of the machine's load falls on all
+    of them alike). Returns `{name: (output, first s, median wall s, median CPU
+    s)}`."""
+    out, first = {}, {}
+    for name, fn in fns.items():
         t = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t)
-    return out, first, statistics.median(times)
+        out[name] = jax.block_until_ready(fn())
+        first[name] = time.perf_counter() - t
+    wall = {name: [] for name in fns}
+    cpu = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn())
+            wall[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time() - c)
+    return {
+        name: (
+            out[name],
+            first[name],
+            statistics.median(wall[name]),
+            statistics.median(cpu[name]),
+        )
+        for name in fns
+    }
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="256 trajectories")
     ap.add_argument("--n", type=int, default=None)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument(
+        "--no-hlo", action="store_true", help="skip the HLO sizes (3 more compiles)"
+    )
     ap.add_argument(
         "--out", default=os.path.join(os.path.dirname(__file__), "results", "roll.json")
     )
@@ -109,29 +150,41 @@ def main(argv=None):
     p0, omega, slip = commands(n)
     load0 = os.getloadavg()
 
-    def ours():
-        return jr.roll_many(pair, p0, omega, slip, rtol=RTOL, atol=ATOL).final_state
+    def ours(p0, omega, slip):
+        traj = jr.roll_many(pair, p0, omega, slip, rtol=RTOL, atol=ATOL, throw=False)
+        return traj.final_state, traj.num_steps
 
-    plain = plain_program(pair)
-    end, first, second = timed(ours, args.repeat)
-    end_plain, first_p, second_p = timed(lambda: plain(p0, omega, slip), args.repeat)
+    engines = {
+        "jr.roll_many": ours,
+        "jax.vmap(diffrax.diffeqsolve)": plain_program(pair),
+        "lax.map(256 x vmap(diffeqsolve))": plain_program(pair, chunk=256),
+    }
+    rows, ends = {}, {}
+    calls = {name: (lambda fn=fn: fn(p0, omega, slip)) for name, fn in engines.items()}
+    for name, ((end, steps), first, second, cpu) in timed(calls, args.repeat).items():
+        ends[name] = np.asarray(end)
+        steps = np.asarray(steps)
+        rows[name] = {
+            "trajectories_per_s": n / second,
+            "seconds": second,
+            "cpu_seconds": cpu,
+            "compile_s": first - second,
+            "num_steps_mean": float(steps.mean()),
+            "num_steps_max": int(steps.max()),
+        }
+    load1 = os.getloadavg()
+    if not args.no_hlo:
+        for name, fn in engines.items():
+            rows[name]["optimised_hlo_chars"] = hlo_chars(fn, p0, omega, slip)
     traj = jr.roll_many(pair, p0, omega, slip, rtol=RTOL, atol=ATOL, throw=False)
     ok = int(np.sum(np.asarray(traj.result == jr.RESULTS.successful)))
     charts_moved = int(np.sum(np.asarray(traj.final_charts) != 0))
-    diff = float(np.max(np.abs(np.asarray(end) - np.asarray(end_plain))))
-    load1 = os.getloadavg()
-    rows = {
-        "jr.roll_many": {
-            "trajectories_per_s": n / second,
-            "seconds": second,
-            "compile_s": first - second,
-        },
-        "jax.vmap(diffrax.diffeqsolve)": {
-            "trajectories_per_s": n / second_p,
-            "seconds": second_p,
-            "compile_s": first_p - second_p,
-        },
-    }
+    end = ends["jr.roll_many"]
+    diff = float(
+        max(np.max(np.abs(end - e)) for k, e in ends.items() if k != "jr.roll_many")
+    )
+    plain_name = "jax.vmap(diffrax.diffeqsolve)"
+    chunked_name = "lax.map(256 x vmap(diffeqsolve))"
     record = {
         "benchmark": "jr.roll_many vs plain vmap(diffeqsolve), ball 0.5 on ellipsoid "
         "(1, 0.8, 1.3), piecewise-constant omega (4 pieces) + constant slip, t1 = 1, "
@@ -139,7 +192,12 @@ def main(argv=None):
         "n_trajectories": n,
         "quick": bool(args.quick),
         "results": rows,
-        "speed_ratio_roll_over_plain": (n / second) / (n / second_p),
+        "speed_ratio_roll_over_plain": rows[plain_name]["seconds"]
+        / rows["jr.roll_many"]["seconds"],
+        "cpu_ratio_roll_over_plain": rows["jr.roll_many"]["cpu_seconds"]
+        / rows[plain_name]["cpu_seconds"],
+        "cpu_ratio_roll_over_chunked_plain": rows["jr.roll_many"]["cpu_seconds"]
+        / rows[chunked_name]["cpu_seconds"],
         "max_end_state_difference": diff,
         "successful": ok,
         "chart_changes": charts_moved,
@@ -153,11 +211,17 @@ def main(argv=None):
         "machine": platform.machine(),
     }
     print(f"{n} commanded trajectories, load {load0[0]:.1f} -> {load1[0]:.1f}")
-    print(f"{'engine':34s} {'traj/s':>10s} {'run s':>8s} {'compile s':>10s}")
+    print(
+        f"{'engine':34s} {'traj/s':>10s} {'run s':>8s} {'cpu s':>8s} "
+        f"{'compile s':>10s} {'steps':>6s} {'HLO kchar':>10s}"
+    )
     for name, r in rows.items():
+        hlo = r.get("optimised_hlo_chars")
+        hlo = "-" if hlo is None else f"{hlo / 1e3:.0f}"
         print(
             f"{name:34s} {r['trajectories_per_s']:10.0f} {r['seconds']:8.3f} "
-            f"{r['compile_s']:10.1f}"
+            f"{r['cpu_seconds']:8.3f} {r['compile_s']:10.1f} "
+            f"{r['num_steps_mean']:6.2f} {hlo:>10s}"
         )
     print(f"max |end state difference| {diff:.2e}; successful {ok}/{n}")
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
