@@ -4,11 +4,19 @@ no-slip check of its poses, contact-breaking commands as result codes, and plans
 that reach their targets (Example 3.3: the 4-dimensional configuration space is
 controllable)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxroll as jr
+
+# float64 tolerances, and float32's (CI's float32 pass runs this file too): the
+# integration's (`tol`), exact arithmetic's (`exact`), the pose check's slip.
+FLOAT64 = jax.config.jax_enable_x64
+TOL = 1e-9 if FLOAT64 else 2e-4
+EXACT = 1e-12 if FLOAT64 else 2e-6
+SLIP = 1e-6 if FLOAT64 else 2e-2
 
 
 @pytest.fixture(scope="module")
@@ -36,12 +44,12 @@ def test_constant_inputs_roll_a_circle(disk):
         ],
         -1,
     )
-    np.testing.assert_allclose(traj.states, expected, atol=1e-9)
-    np.testing.assert_allclose(traj.final_length, r * a * 2.0, atol=1e-9)
+    np.testing.assert_allclose(traj.states, expected, atol=TOL)
+    np.testing.assert_allclose(traj.final_length, r * a * 2.0, atol=TOL)
     check = jr.pose_check(disk, traj)
     # finite differences of states interpolated to ~rtol = 1e-9, over dt = 0.005
-    assert check.max_slip < 1e-6
-    np.testing.assert_allclose(check.spin, abs(b), atol=1e-7)
+    assert check.max_slip < SLIP
+    np.testing.assert_allclose(check.spin, abs(b), atol=10 * TOL)
 
 
 def test_tipping_or_normal_slip_breaks_contact(disk):
@@ -68,9 +76,9 @@ def test_sideways_slip_moves_across_heading(disk):
     traj = jr.roll(disk, p0, jnp.zeros(3), jnp.array([0.0, 0.5]), t1=1.0, n_save=5)
     F1, _, _, _ = disk.contact_frames(p0)
     y1 = np.asarray(disk.pose(p0))[:3, :3] @ np.asarray(F1)[:, 1]
-    assert abs(y1[2]) < 1e-12
+    assert abs(y1[2]) < EXACT
     expected = np.asarray(p0) + np.concatenate([[0.0], 0.5 * y1[:2], [0.0]])
-    np.testing.assert_allclose(traj.final_state, expected, atol=1e-12)
+    np.testing.assert_allclose(traj.final_state, expected, atol=EXACT)
 
 
 @pytest.fixture(scope="module")
@@ -98,19 +106,19 @@ def test_default_planner_for_the_disk(disk):
 def test_disk_plans_reach_their_targets(disk, disk_plans):
     for s, f, plan in disk_plans:
         assert plan.status == "converged", plan.message
-        assert float(plan.error) < 1e-9
-        assert float(jr.config_error(disk, plan.trajectory.final, f)) < 1e-9
-        np.testing.assert_allclose(plan.trajectory.states[0], s, atol=1e-12)
+        assert float(plan.error) < TOL
+        assert float(jr.config_error(disk, plan.trajectory.final, f)) < TOL
+        np.testing.assert_allclose(plan.trajectory.states[0], s, atol=EXACT)
         check = jr.pose_check(disk, plan.trajectory, plan.corner_ts)
-        assert check.max_slip < 1e-6
-        np.testing.assert_allclose(plan.length, plan.trajectory.final_length, atol=1e-9)
+        assert check.max_slip < SLIP
+        np.testing.assert_allclose(plan.length, plan.trajectory.final_length, atol=TOL)
 
 
 def test_disk_plan_straight_ahead_is_just_the_line(disk_plans):
     s, f, plan = disk_plans[1]
-    np.testing.assert_allclose(plan.length, 1.0, atol=1e-12)
+    np.testing.assert_allclose(plan.length, 1.0, atol=EXACT)
     # no turn: the heading never changes
-    np.testing.assert_allclose(plan.trajectory.states[:, 3], s[3], atol=1e-9)
+    np.testing.assert_allclose(plan.trajectory.states[:, 3], s[3], atol=TOL)
 
 
 def test_disk_plan_time_has_no_idle_stretch(disk, disk_plans):
@@ -121,7 +129,9 @@ def test_disk_plan_time_has_no_idle_stretch(disk, disk_plans):
     step = 0.7 * np.abs(np.diff(st[:, 0])) + 0.7 * np.abs(np.diff(st[:, 3]))
     assert np.all(step > 0)
     # the same motion per sample (a sample across a knot may reverse and count less)
-    np.testing.assert_allclose(np.median(step), np.max(step), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.median(step), np.max(step), rtol=1e-6 if FLOAT64 else 1e-3
+    )
 
 
 def test_rolling_fields_are_rolls(disk):
@@ -129,11 +139,14 @@ def test_rolling_fields_are_rolls(disk):
     0) and (0, 0, 1) over a short time: the first-order change."""
     p0 = jnp.array([0.2, 0.1, -0.3, 0.6])
     X = disk.rolling_fields(p0)
-    h = 1e-4
+    h = 1e-4 if FLOAT64 else 1e-2
     drive = jr.roll(disk, p0, jnp.array([0.0, -1.0, 0.0]), t1=h, n_save=2)
     steer = jr.roll(disk, p0, jnp.array([0.0, 0.0, 1.0]), t1=h, n_save=2)
-    np.testing.assert_allclose((drive.final_state - p0) / h, X[:, 0], atol=1e-4)
-    np.testing.assert_allclose((steer.final_state - p0) / h, X[:, 1], atol=1e-12)
+    # first order in h (the drive turns the path), and float32's rounding over h
+    np.testing.assert_allclose((drive.final_state - p0) / h, X[:, 0], atol=h)
+    np.testing.assert_allclose(
+        (steer.final_state - p0) / h, X[:, 1], atol=1e-12 if FLOAT64 else 1e-4
+    )
 
 
 def test_cli_roll_disk(tmp_path, capsys):
@@ -166,8 +179,8 @@ def test_cli_roll_disk(tmp_path, capsys):
     assert code == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     expected = [3.0, 1.0 + np.sin(2.0), np.cos(2.0) - 1.0, 2.0]
-    np.testing.assert_allclose(out["final_state"], expected, atol=1e-9)
-    np.testing.assert_allclose(out["length"], 3.0, atol=1e-9)
+    np.testing.assert_allclose(out["final_state"], expected, atol=TOL)
+    np.testing.assert_allclose(out["length"], 3.0, atol=TOL)
     saved = json.loads((tmp_path / "roll.json").read_text())
     assert np.asarray(saved["trajectory"]["states"]).shape == (201, 4)
 
@@ -183,24 +196,24 @@ def test_disk_lift_along_plane_curves(disk):
     t = np.asarray(traj.ts)
     theta = 2 * np.pi * t  # tangent angle, from +x counter-clockwise
     np.testing.assert_allclose(
-        traj.states[:, 0], 0.2 + 2 * np.pi * R * t / 0.7, atol=1e-9
+        traj.states[:, 0], 0.2 + 2 * np.pi * R * t / 0.7, atol=TOL
     )
-    np.testing.assert_allclose(traj.states[:, 3], -theta, atol=1e-9)
-    np.testing.assert_allclose(traj.final_length, 2 * np.pi * R, atol=1e-9)
-    assert jr.pose_check(disk, traj).max_slip < 1e-6
+    np.testing.assert_allclose(traj.states[:, 3], -theta, atol=TOL)
+    np.testing.assert_allclose(traj.final_length, 2 * np.pi * R, atol=TOL)
+    assert jr.pose_check(disk, traj).max_slip < SLIP
     # steering rate psi' = -2 pi, drive -omega_y = u1' = 2 pi R / r
-    np.testing.assert_allclose(traj.omega[:, 2], -2 * np.pi, atol=1e-9)
-    np.testing.assert_allclose(-traj.omega[:, 1], 2 * np.pi * R / 0.7, atol=1e-9)
+    np.testing.assert_allclose(traj.omega[:, 2], -2 * np.pi, atol=TOL)
+    np.testing.assert_allclose(-traj.omega[:, 1], 2 * np.pi * R / 0.7, atol=TOL)
 
     square = jr.curves.Polyline(jnp.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0.0]]))
     p0 = jnp.array([0.0, 0.0, 0.0, jnp.pi])  # heading -x: rolls backwards
     # (samples off the corners: the heading jumps there, and a stencil ending at a
     # jump is not left out by pose_check)
     sq = jr.lift(disk, p0, square, n_save=82)
-    np.testing.assert_allclose(sq.final_state[:3], [-4 / 0.7, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(sq.final_state[:3], [-4 / 0.7, 0.0, 0.0], atol=TOL)
     # three left turns of the path, and the heading continued from pi
-    np.testing.assert_allclose(sq.final_state[3], np.pi - 3 * np.pi / 2, atol=1e-9)
-    assert jr.pose_check(disk, sq, square.jump_ts).max_slip < 1e-6
+    np.testing.assert_allclose(sq.final_state[3], np.pi - 3 * np.pi / 2, atol=TOL)
+    assert jr.pose_check(disk, sq, square.jump_ts).max_slip < SLIP
     bad = jr.lift(disk, jnp.array([0.0, 0.5, 0.0, 0.0]), square, n_save=3, throw=False)
     assert jr.result_name(bad.result) == "curve_mismatch"
 
@@ -216,9 +229,9 @@ def test_example_disk_plan():
     spec.loader.exec_module(module)
     out = module.main(["--small"])
     assert out["growth"] == (2, 3, 4)
-    assert out["status"] == "converged" and out["error"] < 1e-9
-    assert out["slip"] < 1e-5
-    np.testing.assert_allclose(out["rim"], 4 * np.pi, atol=1e-9)
+    assert out["status"] == "converged" and out["error"] < TOL
+    assert out["slip"] < 10 * SLIP
+    np.testing.assert_allclose(out["rim"], 4 * np.pi, atol=TOL)
 
 
 def test_disk_plan_keeps_to_a_region_of_the_table():
@@ -236,12 +249,12 @@ def test_disk_plan_keeps_to_a_region_of_the_table():
 
     res = jr.plan(disk, p0, pf, region2=jr.ChartBox(0, lo, hi))
     assert res.status == "converged", res.message
-    assert float(jr.config_error(disk, res.trajectory.final, pf)) < 1e-9
+    assert float(jr.config_error(disk, res.trajectory.final, pf)) < TOL
     xy = np.asarray(res.trajectory.states[:, 1:3])
     assert np.all((xy > lo) & (xy < hi))
-    assert jr.pose_check(disk, res.trajectory, res.corner_ts).max_slip < 1e-6
+    assert jr.pose_check(disk, res.trajectory, res.corner_ts).max_slip < SLIP
     # The same rim change on a circle on the other side: the same rolled length.
-    np.testing.assert_allclose(res.length, free.length, rtol=1e-12)
+    np.testing.assert_allclose(res.length, free.length, rtol=EXACT)
 
     # A ball that holds the default plan keeps it.
     ball = jr.SurfaceBall(jnp.array([1.0, -0.5, 0.0]), 1.6)
@@ -270,7 +283,7 @@ def test_disk_lift_many_matches_a_loop_of_lifts():
     many = jr.lift_many(disk, p0s, [square] * 3, n_save=5)
     for i in range(3):
         one = jr.lift(disk, p0s[i], square, n_save=5)
-        np.testing.assert_allclose(many.final_state[i], one.final_state, atol=1e-12)
+        np.testing.assert_allclose(many.final_state[i], one.final_state, atol=EXACT)
     expect = np.stack(
         [
             np.asarray(p0s[:, 0]) + 2 / 0.7,
@@ -280,6 +293,6 @@ def test_disk_lift_many_matches_a_loop_of_lifts():
         ],
         axis=1,
     )
-    np.testing.assert_allclose(many.final_state, expect, atol=1e-7)
+    np.testing.assert_allclose(many.final_state, expect, atol=10 * TOL)
     with pytest.raises(ValueError, match=r"coords \(3, 4\)"):
         jr.lift_many(disk, jnp.zeros((3, 5)), [square] * 3)

@@ -13,6 +13,11 @@ import pytest
 import jaxroll as jr
 
 FLOAT64 = jax.config.jax_enable_x64
+# Exact arithmetic's tolerance and one chart change's (CI's float32 pass runs the
+# margin tests too).
+EXACT = 1e-12 if FLOAT64 else 1e-6
+CHANGE = 1e-9 if FLOAT64 else 1e-5
+PLAN_TOL = 1e-9 if FLOAT64 else 1e-3  # the planners' default `tol`
 
 BALL = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 BAND = jr.ChartBox(0, (-0.6, -np.inf), (0.6, np.inf))
@@ -33,18 +38,18 @@ def test_chart_box_margin():
     for u, v in [(0.1, 0.3), (-0.5, 2.0), (0.59, -1.0), (0.8, 0.4), (-1.2, 3.0)]:
         q = jnp.array([u, v])
         want = 0.6 - abs(u)
-        np.testing.assert_allclose(float(BAND.margin(s, q, 0)), want, atol=1e-12)
+        np.testing.assert_allclose(float(BAND.margin(s, q, 0)), want, atol=EXACT)
         # the same point in chart 1 is carried to chart 0 through R^3
         q1 = s.inverse(s.embed(q, 0), 1)
         np.testing.assert_allclose(
-            float(BAND.margin(s, q1, jnp.int32(1))), want, atol=1e-9
+            float(BAND.margin(s, q1, jnp.int32(1))), want, atol=CHANGE
         )
     box = jr.ChartBox(0, (-1.0, 0.0), (1.0, 2.0))
     np.testing.assert_allclose(
-        float(box.margin(jr.Plane(), jnp.array([0.5, 1.9]), 0)), 0.1, atol=1e-12
+        float(box.margin(jr.Plane(), jnp.array([0.5, 1.9]), 0)), 0.1, atol=EXACT
     )
     np.testing.assert_allclose(
-        float(box.margin(jr.Plane(), jnp.array([1.5, 1.0]), 0)), -0.5, atol=1e-12
+        float(box.margin(jr.Plane(), jnp.array([1.5, 1.0]), 0)), -0.5, atol=EXACT
     )
 
 
@@ -56,12 +61,12 @@ def test_surface_ball_margin():
         x = np.asarray(s.embed(jnp.array(q), 0))
         ang = np.arccos(np.clip(x @ c / (np.linalg.norm(x) * np.linalg.norm(c)), -1, 1))
         got = float(ball.margin(s, jnp.array(q), 0))
-        np.testing.assert_allclose(got, 0.5 - 2.0 * ang, atol=1e-9)
+        np.testing.assert_allclose(got, 0.5 - 2.0 * ang, atol=CHANGE)
     eu = jr.SurfaceBall(jnp.array([1.0, 2.0, 0.0]), 1.5)
     np.testing.assert_allclose(
         float(eu.margin(jr.Plane(), jnp.array([2.0, 3.0]), 0)),
         1.5 - np.sqrt(2.0),
-        atol=1e-12,
+        atol=EXACT,
     )
 
 
@@ -88,7 +93,6 @@ def fingertip():
     return jr.plan(BALL, P0, PF, region1=BAND, n_save=401)
 
 
-@pytest.mark.skipif(not FLOAT64, reason="plans to 1e-9 need float64")
 def test_fingertip_patch_respected(fingertip):
     res = fingertip
     # Algorithm 4.1's own path leaves the patch (its squares roll a quarter turn)
@@ -96,7 +100,7 @@ def test_fingertip_patch_respected(fingertip):
     lat0 = _latitude(np.asarray(plain.trajectory.states), plain.trajectory.charts)
     assert np.abs(lat0).max() > 0.6
     assert res.status == "converged", res.message
-    assert float(jr.config_error(BALL, res.trajectory.final, PF)) <= 1e-9
+    assert float(jr.config_error(BALL, res.trajectory.final, PF)) <= PLAN_TOL
     lat = _latitude(
         np.asarray(res.trajectory.states), np.asarray(res.trajectory.charts)
     )
@@ -105,7 +109,6 @@ def test_fingertip_patch_respected(fingertip):
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
-@pytest.mark.skipif(not FLOAT64, reason="plans to 1e-9 need float64")
 def test_region_unreachable(fingertip):
     # a target whose contact point is outside the patch cannot be reached inside it
     bad = jr.plan(BALL, P0, PF.at[0].set(0.9), region1=BAND, n_save=401)

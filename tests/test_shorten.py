@@ -14,7 +14,10 @@ from jaxroll._plan._shorten import plan_vertices
 
 FLOAT64 = jax.config.jax_enable_x64
 
-pytestmark = pytest.mark.skipif(not FLOAT64, reason="plans to 1e-9 need float64")
+F64 = pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
+# The shortening test runs in CI's float32 pass too, at the planners' float32 `tol`.
+PLAN_TOL = 1e-9 if FLOAT64 else 1e-3
+EXACT = 1e-12 if FLOAT64 else 1e-5
 
 BALL = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 N_SAVE = 201
@@ -46,6 +49,7 @@ def shortened(plans):
     return jr.shorten(BALL, plans)
 
 
+@F64
 def test_time_axis_is_rolled_length(plans):
     """Equally spaced samples, corners at the rolled-length fractions of the path's
     vertices, constant speed = total length between corners, and no sample with
@@ -75,6 +79,7 @@ def test_time_axis_is_rolled_length(plans):
         assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+@F64
 def test_null_squares_take_no_time(plans):
     """The third plan's unneeded squares are null polygons: their corners all sit
     at one time (zero-length intervals), and no interval of positive length has
@@ -92,24 +97,27 @@ def test_shortened_reaches_target_and_is_shorter(plans, shortened):
         assert [s.role for s in new.segments] == ["shortened"]
         # the end, recomputed from the trajectory, chart-aware
         err = float(jr.config_error(BALL, new.trajectory.final, new.pf))
-        assert err <= 1e-9 and float(new.error) <= 1e-9
+        assert err <= PLAN_TOL and float(new.error) <= PLAN_TOL
         np.testing.assert_allclose(
-            np.asarray(new.trajectory.states[0]), P0S[i], atol=1e-12
+            np.asarray(new.trajectory.states[0]), P0S[i], atol=EXACT
         )
         # not longer; here much shorter (Algorithm 4.1's squares leave much room)
         assert float(new.length) <= 0.9 * float(old.length)
         v = np.asarray(plan_vertices(new))
         np.testing.assert_allclose(
             float(new.length), np.linalg.norm(np.diff(v, axis=0), axis=1).sum(),
-            rtol=1e-12,
+            rtol=EXACT,
         )  # fmt: skip
         np.testing.assert_allclose(
-            float(new.trajectory.final_length), float(new.length), rtol=1e-9
+            float(new.trajectory.final_length),
+            float(new.length),
+            rtol=1e-9 if FLOAT64 else 1e-4,
         )
         chk = jr.pose_check(BALL, new.trajectory, new.corner_ts)
         assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+@F64
 def test_objective_length_matches_shorten(shortened):
     """`jr.plan(..., objective="length")` is `jr.shorten` of the planner's plan."""
     p = jr.plan(BALL, P0S[0], PFS[0], n_save=N_SAVE, objective="length")
@@ -129,6 +137,7 @@ def test_errors():
         jr.plan(BALL, P0S[0], PFS[0], region1="band")
 
 
+@F64
 @pytest.mark.slow
 def test_shorten_ellipsoid_plane():
     pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
@@ -142,6 +151,7 @@ def test_shorten_ellipsoid_plane():
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+@F64
 def test_plan_file_keeps_the_time_axis(plans, tmp_path):
     p = _element(plans, 0)
     for name in ("p.json", "p.npz"):
