@@ -45,6 +45,7 @@ def test_every_example_is_tested():
         "fingertip",  # smoke-run in tests/test_region.py
         "roll_commanded",  # smoke-run in tests/test_roll.py
         "disk_plan",  # smoke-run in tests/test_disk.py
+        "fingertip_superquadric",  # run in tests/test_showcase.py (slow)
     }
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
