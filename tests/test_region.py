@@ -149,3 +149,15 @@ def test_fingertip_example(fingertip):
     assert out["status"] == "converged" and out["error"] <= 1e-9
     assert out["max_latitude"] < 0.6 < out["plain_max_latitude"]
     assert out["slip"] < 2e-4 and out["spin"] < 2e-4
+
+
+def test_region_that_holds_the_plan_keeps_it():
+    """A region every sample is already inside (a ball of radius 100 on the plane):
+    the planner's own plan comes back unchanged, not re-optimised."""
+    plain = jr.plan(BALL, P0, PF, n_save=401)
+    table = jr.SurfaceBall(jnp.zeros(3), 100.0)
+    same = jr.plan(BALL, P0, PF, n_save=401, region2=table)
+    assert same.status == "converged"
+    np.testing.assert_array_equal(same.trajectory.states, plain.trajectory.states)
+    assert [s.role for s in same.segments] == [s.role for s in plain.segments]
+    assert "shortened" not in [s.role for s in same.segments]

@@ -226,6 +226,18 @@ def _inside(problem: _Problem, traj):
     return ok
 
 
+@eqx.filter_jit
+def _already_inside(pair, plan, region1, region2, batched: bool):
+    """() bool (B,) for a batch): the plan converged and every sample of its
+    trajectory is inside the regions (`_inside`)."""
+
+    def one(p):
+        problem = _Problem(pair, p.p0, p.pf, region1, region2, 0.0, 0.0, 1)
+        return (p.result == RESULTS.successful) & _inside(problem, p.trajectory)
+
+    return eqx.filter_vmap(one)(plan) if batched else one(plan)
+
+
 def _select(flag, a, b):
     """Leafwise `where(flag, a, b)` for two plans of the same structure."""
     return jax.tree_util.tree_map(
@@ -360,12 +372,18 @@ def _post(
         )
     if not plan.segments:
         return plan
+    batched = plan.trajectory.states.ndim == 3
+    if not shorten_length and bool(
+        np.all(np.asarray(_already_inside(pair, plan, region1, region2, batched)))
+    ):
+        # Regions only, and every plan converged inside them: nothing to re-plan
+        # (and the optimisation's large program is neither traced nor compiled).
+        return plan
     steps, lr, options = _settings(
         plan, steps, learning_rate, tol, rtol, atol, n_save, max_steps,
         _is_ball_plane(pair),
     )  # fmt: skip
     settings = (steps, lr, 1.0, 1e5, 0.01, 60, bool(shorten_length), options)
-    batched = plan.trajectory.states.ndim == 3
     if batched:
         new, kept, take = eqx.filter_vmap(
             lambda p: _shorten_one(pair, p, region1, region2, settings)
