@@ -122,6 +122,11 @@ def bench_general(name, pair, n, u2_scale, tol):
     }
 
 
+def _element(tree, i):
+    """Element `i` of a batched plan."""
+    return jax.tree_util.tree_map(lambda x: x[i] if hasattr(x, "ndim") else x, tree)
+
+
 def bench_shorten(name, pair, n, u2_scale, batched):
     """`jr.shorten` on `n` random plans: rolled length after / before (median and
     worst ratio), the share that reach the target to 1e-9, and the time per plan
@@ -136,8 +141,14 @@ def bench_shorten(name, pair, n, u2_scale, batched):
         before, after = np.asarray(plans.length), np.asarray(short.length)
         ok = np.asarray(short.result._value == 0) & (np.asarray(short.error) <= 1e-9)
         timing = {"batched_s_with_compile": total}
+        checks = [
+            jr.pose_check(
+                pair, _element(short, i).trajectory, _element(short, i).corner_ts
+            )
+            for i in range(n)
+        ]
     else:
-        before, after, ok, times = [], [], [], []
+        before, after, ok, times, checks = [], [], [], [], []
         for i in range(n):
             res = jr.plan(pair, p0s[i], pfs[i])
             t = time.perf_counter()
@@ -147,12 +158,15 @@ def bench_shorten(name, pair, n, u2_scale, batched):
             before.append(float(res.length))
             after.append(float(short.length))
             ok.append(short.status == "converged" and float(short.error) <= 1e-9)
+            checks.append(jr.pose_check(pair, short.trajectory, short.corner_ts))
         before, after, ok = np.array(before), np.array(after), np.array(ok)
         timing = {
             "first_shorten_s_with_compile": times[0],
             "shorten_median_s": float(np.median(times[1:] or times)),
         }
     ratio = after / before
+    slip = np.array([float(c.max_slip) for c in checks])
+    spin = np.array([float(c.max_spin) for c in checks])
     return {
         "pair": name,
         "n": n,
@@ -161,6 +175,11 @@ def bench_shorten(name, pair, n, u2_scale, batched):
         "ratio_median": float(np.median(ratio)),
         "ratio_worst": float(np.max(ratio)),
         "reach_1e-9_rate": float(np.mean(ok)),
+        # jr.pose_check of every shortened plan (slip and spin from the poses alone,
+        # by finite differences of the saved samples; the tests accept 2e-4)
+        "pose_check_max_slip": float(slip.max()),
+        "pose_check_max_spin": float(spin.max()),
+        "pose_check_pass_rate_2e-4": float(np.mean((slip < 2e-4) & (spin < 2e-4))),
         "load_average_at_end": os.getloadavg()[0],
         **timing,
     }
@@ -178,11 +197,13 @@ def shortening_rows(quick, n_ball, n_ellipsoid):
         )
     print(
         f"{'shortened':34s} {'n':>4s} {'median ratio':>13s} {'worst':>7s} {'reach':>7s}"
+        f" {'max slip':>9s} {'max spin':>9s}"
     )
     for r in rows:
         print(
             f"{r['pair']:34s} {r['n']:4d} {r['ratio_median']:13.3f} "
             f"{r['ratio_worst']:7.3f} {r['reach_1e-9_rate']:7.1%}"
+            f" {r['pose_check_max_slip']:9.1e} {r['pose_check_max_spin']:9.1e}"
         )
     return rows
 
