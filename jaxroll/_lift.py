@@ -951,9 +951,9 @@ def lift_many(
         pass  # broadcast inside the jitted program
     elif coords.shape != (B, n) or charts.shape != (B, 2):
         raise ValueError(
-            f"lift_many: p0 must be one configuration (coords ({n},)) or a batch of "
-            f"{B} (coords ({B}, {n}), charts ({B}, 2)), got coords {coords.shape} "
-            f"and charts {charts.shape}."
+            f"lift_many: p0 must be one configuration or a batch of {B}, got coords "
+            f"{coords.shape} and charts {charts.shape}; expected coords ({n},) or "
+            f"coords ({B}, {n}) with charts ({B}, 2)."
         )
     if ts is None:
         ts = np.linspace(0.0, 1.0, int(n_save))
