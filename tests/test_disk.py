@@ -218,6 +218,10 @@ def test_disk_lift_along_plane_curves(disk):
     assert jr.result_name(bad.result) == "curve_mismatch"
 
 
+@pytest.mark.skipif(
+    not FLOAT64,
+    reason="the example turns on float64 for the whole process (jax_enable_x64)",
+)
 def test_example_disk_plan():
     """examples/disk_plan.py at --small."""
     import importlib.util
