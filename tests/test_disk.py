@@ -149,6 +149,10 @@ def test_rolling_fields_are_rolls(disk):
     )
 
 
+@pytest.mark.skipif(
+    not FLOAT64,
+    reason="the CLI turns on float64 for the whole process (jax_enable_x64)",
+)
 def test_cli_roll_disk(tmp_path, capsys):
     """`jaxroll roll` for the disk: a straight piece then a circle piece (drive 1,
     steer 1 for 2 s, radius r a / b = 1), against the closed form."""
