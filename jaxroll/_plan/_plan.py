@@ -641,16 +641,20 @@ def plan(
     return _post_step(pair, out, region1, region2, objective, options, "plan")
 
 
+def _check_objective(objective, who: str) -> None:
+    if objective not in (None, "length"):
+        raise ValueError(
+            f'{who}: `objective` must be None or "length", got {objective!r}.'
+        )
+
+
 def _disk_plan(planner, pair, p0, pf, meter, region1, region2, objective):
     """`jr.plan` for the disk: its planner searches its own variants for a region
     of the plane (`region2`); the disk's contact point runs round its rim, so it
     takes no `region1`, and its four pieces are not shortened further."""
     from ._disk import DiskPlanePlanner
 
-    if objective not in (None, "length"):
-        raise ValueError(
-            f'plan: `objective` must be None or "length", got {objective!r}.'
-        )
+    _check_objective(objective, "plan")
     if objective is not None:
         raise ValueError(
             'plan: objective="length" (jr.shorten) is for pairs of surfaces; a '
@@ -675,10 +679,7 @@ def _disk_plan(planner, pair, p0, pf, meter, region1, region2, objective):
 
 def _post_step(pair, out, region1, region2, objective, options, who):
     """The regions and the length objective, after the planner (`jr.shorten`)."""
-    if objective not in (None, "length"):
-        raise ValueError(
-            f'{who}: `objective` must be None or "length", got {objective!r}.'
-        )
+    _check_objective(objective, who)
     if region1 is None and region2 is None and objective is None:
         return out
     from ._shorten import _post  # the post-step builds on this module's plans
