@@ -502,15 +502,6 @@ _VELOCITY_PREFIXES = (
 
 
 @eqx.filter_jit
-def start_outside(pair: "ContactPair", p0: Config) -> Array:
-    """() bool: `p0`'s contact points lie outside their charts' domains (a chart
-    formula continued outside its domain can flip the frame, so a lift or roll from
-    there is `RESULTS.outside_domain`)."""
-    return (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
-        pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
-    )
-
-
 def _method_program(impl, pair, args, check):
     """A `ContactPair` method (`impl`, static) as one compiled program, shared by
     every pair of the same structure: `(out, results)`, raised by `_run` after."""

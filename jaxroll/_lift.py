@@ -29,7 +29,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
-from ._contact import Config, ContactPair, as_config, start_outside
+from ._contact import Config, ContactPair, as_config
 from ._curves import AbstractCurve, _check_user_curve, as_curve
 from ._custom_types import (
     ArrayLikeOrSequence,
@@ -43,7 +43,7 @@ from ._progress import as_meter, is_silent
 from ._results import RESULTS, raise_if_failed
 from ._rotation_lift import rotation_program, use_rotation_route
 from ._surface import AbstractSurface
-from ._types import Trajectory, any_nonfinite, masked_trajectory
+from ._types import Trajectory
 
 __all__ = ["Trajectory", "lift", "lift_many", "rechart"]
 
@@ -720,27 +720,40 @@ def _lift_program(
     res = RESULTS.promote(sol.result)
     res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
     res = RESULTS.where(res == RESULTS.breakdown, RESULTS.outside_domain, res)
-    nonfinite_out = any_nonfinite(states, poses, omega, fstate)
+    nonfinite_out = ~(
+        jnp.all(jnp.isfinite(states))
+        & jnp.all(jnp.isfinite(poses))
+        & jnp.all(jnp.isfinite(omega))
+        & jnp.all(jnp.isfinite(fstate))
+    )
     res = RESULTS.where(
         (res == RESULTS.successful) & nonfinite_out, RESULTS.chart_singular, res
     )
     res = RESULTS.where(start_status == 3, RESULTS.chart_singular, res)
     # p0 itself must lie in its charts: the chart formula continued outside its
     # domain can flip the frame, and re-expressing psi from there would be wrong.
+    outside_p0 = (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
+        pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
+    )
     res = RESULTS.where(
-        (start_status == 2) | outside0 | start_outside(pair, p0),
-        RESULTS.outside_domain,
-        res,
+        (start_status == 2) | outside0 | outside_p0, RESULTS.outside_domain, res
     )
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
-    return masked_trajectory(
-        ts,
-        finite,
-        (states, charts, poses, omega, length),
-        (fstate, fcharts, flength),
-        res,
-        sol.stats["num_steps"],
+
+    nan = lambda x: jnp.where(finite, x, jnp.nan)
+    return Trajectory(
+        ts=ts,
+        states=nan(states),
+        charts=charts,
+        poses=nan(poses),
+        omega=nan(omega),
+        length=nan(length),
+        final_state=nan(fstate),
+        final_charts=fcharts,
+        final_length=nan(flength),
+        result=res,
+        num_steps=sol.stats["num_steps"],
     )
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float
 
-from ._contact import Config, ContactPair, as_config, start_outside
+from ._contact import Config, ContactPair, as_config
 from ._curves import _check_user_curve
 from ._custom_types import ArrayLikeOrSequence, ConfigCoords
 from ._lift import (
@@ -45,7 +45,7 @@ from ._lift import (
 from ._misc import as_float, q_psi, safe_norm
 from ._progress import as_meter
 from ._results import RESULTS, raise_if_failed
-from ._types import Trajectory, any_nonfinite, masked_trajectory
+from ._types import Trajectory
 
 __all__ = ["CubicSpline", "PiecewiseConstant", "roll", "roll_many"]
 
@@ -405,7 +405,9 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
             _point_status(pair.obj1, p_start.u1, p_start.chart1),
             _point_status(pair.obj2, p_start.u2, p_start.chart2),
         )
-        outside_p0 = start_outside(pair, p0)
+        outside_p0 = (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
+            pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
+        )
     singular0 = pair.status(p_start) == 4
 
     if solver is None:
@@ -448,7 +450,11 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
     res = RESULTS.promote(sol.result)
     res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
     res = RESULTS.where(res == RESULTS.breakdown, RESULTS.outside_domain, res)
-    nonfinite_out = any_nonfinite(states, poses, omegas)
+    nonfinite_out = ~(
+        jnp.all(jnp.isfinite(states))
+        & jnp.all(jnp.isfinite(poses))
+        & jnp.all(jnp.isfinite(omegas))
+    )
     ok = res == RESULTS.successful
     res = RESULTS.where(ok & nonfinite_out, RESULTS.chart_singular, res)
     # Contact is broken where the step loop ran: the integral is exact (zero for
@@ -461,13 +467,20 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         (start_status == 2) | outside0 | outside_p0, RESULTS.outside_domain, res
     )
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
-    return masked_trajectory(
-        ts,
-        finite,
-        tuple(x[:-1] for x in (states, charts, poses, omegas, length)),
-        (states[-1], charts[-1], length[-1]),
-        res,
-        sol.stats["num_steps"],
+
+    nan = lambda x: jnp.where(finite, x, jnp.nan)
+    return Trajectory(
+        ts=ts,
+        states=nan(states[:-1]),
+        charts=charts[:-1],
+        poses=nan(poses[:-1]),
+        omega=nan(omegas[:-1]),
+        length=nan(length[:-1]),
+        final_state=nan(states[-1]),
+        final_charts=charts[-1],
+        final_length=nan(length[-1]),
+        result=res,
+        num_steps=sol.stats["num_steps"],
     )
 
 
@@ -906,12 +919,18 @@ def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
     res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
+    nan = lambda a: jnp.where(finite, a, jnp.nan)
     charts = jnp.zeros((ts_all.shape[0], 2), jnp.int32)
-    return masked_trajectory(
-        ts,
-        finite,
-        tuple(x[:-1] for x in (states, charts, poses, omega, s)),
-        (states[-1], charts[-1], s[-1]),
-        res,
-        sol.stats["num_steps"],
+    return Trajectory(
+        ts=ts,
+        states=nan(states[:-1]),
+        charts=charts[:-1],
+        poses=nan(poses[:-1]),
+        omega=nan(omega[:-1]),
+        length=nan(s[:-1]),
+        final_state=nan(states[-1]),
+        final_charts=charts[-1],
+        final_length=nan(s[-1]),
+        result=res,
+        num_steps=sol.stats["num_steps"],
     )

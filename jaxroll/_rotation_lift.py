@@ -41,13 +41,13 @@ import optimistix as optx
 from jaxtyping import Array
 
 from . import _so3 as so3
-from ._contact import Config, ContactPair, start_outside
+from ._contact import Config, ContactPair
 from ._curves import AbstractCurve, Polyline, _check_user_curve, _segment
 from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import safe_norm, wrap_angle
 from ._results import RESULTS
-from ._types import Trajectory, any_nonfinite, masked_trajectory
+from ._types import Trajectory
 
 __all__ = ["rotation_program", "rotation_route_reason", "use_rotation_route"]
 
@@ -422,7 +422,12 @@ def rotation_program(
     )
 
     # Result codes, in the general lift's order (each `where` overrides the above).
-    nonfinite_out = any_nonfinite(states, poses, omega, fstate)
+    nonfinite_out = ~(
+        jnp.all(jnp.isfinite(states))
+        & jnp.all(jnp.isfinite(poses))
+        & jnp.all(jnp.isfinite(omega))
+        & jnp.all(jnp.isfinite(fstate))
+    )
     res = RESULTS.where(
         (res == RESULTS.successful) & nonfinite_out, RESULTS.chart_singular, res
     )
@@ -435,18 +440,26 @@ def rotation_program(
         _point_status(pair.obj1, *c_start[0]), _point_status(pair.obj2, *c_start[1])
     )
     res = RESULTS.where(start_status == 3, RESULTS.chart_singular, res)
-    res = RESULTS.where(
-        (start_status == 2) | start_outside(pair, p0), RESULTS.outside_domain, res
+    outside_p0 = (pair.obj1.edge_distance(p0.u1, p0.chart1) < 0) | (
+        pair.obj2.edge_distance(p0.u2, p0.chart2) < 0
     )
+    res = RESULTS.where((start_status == 2) | outside_p0, RESULTS.outside_domain, res)
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
-    return masked_trajectory(
-        ts,
-        finite,
-        (states, charts, poses, omega, length),
-        (fstate, fcharts, flength),
-        res,
-        jnp.asarray(num_steps, jnp.int32),
+
+    nan = lambda x: jnp.where(finite, x, jnp.nan)
+    return Trajectory(
+        ts=ts,
+        states=nan(states),
+        charts=charts,
+        poses=nan(poses),
+        omega=nan(omega),
+        length=nan(length),
+        final_state=nan(fstate),
+        final_charts=fcharts,
+        final_length=nan(flength),
+        result=res,
+        num_steps=jnp.asarray(num_steps, jnp.int32),
     )
 
 

@@ -26,19 +26,17 @@ from ._results import RESULTS, result_from_name, result_message, result_name
 
 
 class Trajectory(eqx.Module):
-    """The lift of a contact curve (`jr.lift`, `jr.lift_many`) or a commanded roll
-    (`jr.roll`, `jr.roll_many`). Shapes for one trajectory (`N` save times;
+    """The lift of a contact curve (`jr.lift`). Shapes for one lift (`N` save times;
     `jax.vmap` adds leading batch axes):
 
-    - `ts` (N,): save times in `[0, 1]` (the curve's parameter; `[0, t1]` for a
-      roll; the fraction of the rolled length for a plan's trajectory).
+    - `ts` (N,): save times in `[0, 1]` (the curve's parameter).
     - `states` (N, 5): configurations `(u1, v1, u2, v2, psi)`, each contact point in
-      the chart given by `charts` ((N, 4) `(u1, x, y, psi)` for `jr.Disk`).
+      the chart given by `charts`.
     - `charts` (N, 2) int32: `(chart1, chart2)` at each save time.
     - `poses` (N, 4, 4): relative pose of obj1 in obj2's frame (`pair.pose`).
     - `omega` (N, 2): rolling inputs `(w_x, w_y)`, obj1's angular velocity relative to
       obj2 in obj1's contact frame, per unit of `t` (docs/math.md section 5; the right-hand
-      value at a corner); (N, 3), spin included, for `jr.roll` and the disk.
+      value at a corner).
     - `length` (N,): length rolled so far (arc length of the contact curve, the same
       on both bodies).
     - `final_state` (5,), `final_charts` (2,): the configuration at `t = 1`.
@@ -77,37 +75,6 @@ class Trajectory(eqx.Module):
 
 
 ROLES = ("step 1", "bracket", "holonomy", "shooting", "design", "shortened")
-
-
-def any_nonfinite(*arrays) -> Array:
-    """() bool: some entry of `arrays` is NaN or infinite (a lift's or roll's
-    outputs: a run that is "successful" but produced one is `chart_singular`)."""
-    return ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
-
-
-def masked_trajectory(ts, finite, rows, final, result, num_steps) -> Trajectory:
-    """The `Trajectory` of the general lift, the rotation route, the disk's lift and
-    `jr.roll`: `rows = (states, charts, poses, omega, length)` at the save times
-    (leading axis N), `final = (final_state, final_charts, final_length)`, and every
-    float output NaN where `finite` (() bool: the inputs were finite) is False, so a
-    non-finite input gives NaN outputs with `RESULTS.nonfinite_input`, never a
-    plausible number."""
-    nan = lambda x: jnp.where(finite, x, jnp.nan)
-    states, charts, poses, omega, length = rows
-    fstate, fcharts, flength = final
-    return Trajectory(
-        ts=ts,
-        states=nan(states),
-        charts=charts,
-        poses=nan(poses),
-        omega=nan(omega),
-        length=nan(length),
-        final_state=nan(fstate),
-        final_charts=fcharts,
-        final_length=nan(flength),
-        result=result,
-        num_steps=num_steps,
-    )
 
 
 def length_time_axis(seg_lengths: Array, n_save: int):
