@@ -76,6 +76,17 @@ def test_public_programs_have_no_host_callback():
         assert "callback" not in _hlo(f, ELLIPSOID_PLANE, p).lower(), name
 
 
+def test_ball_plane_plan_has_no_host_callback():
+    # Algorithm 4.1's whole plan is one program; a check left inside it (optimistix's
+    # bisection bracket check once was) keeps it out of the persistent cache, so a
+    # warm-cache `jr.plan` compiled it again in every process.
+    p0, pf = jnp.array([0.1, 0.2, 0, 0, 0.3]), jnp.array([0.3, 0.2, 1, -0.5, 0.2])
+    plan = lambda a, b: jr.plan(BALL_PLANE, a, b)
+    assert "callback" not in _hlo(plan, p0, pf).lower()
+    plan_many = lambda a, b: jr.plan_many(BALL_PLANE, a, b)
+    assert "callback" not in _hlo(plan_many, p0[None], pf[None]).lower()
+
+
 @pytest.fixture(scope="module")
 def warm_lift():
     p0 = jnp.zeros(5)

@@ -59,13 +59,16 @@ def holonomy_search_x(delta: Array, radius: Array) -> Array:
     # The holonomy increases with x, so the root lies between the best grid point's
     # neighbours (no wrap of the angle that close to it): bisection (optimistix)
     # needs no derivative, hence no jvp or linear solve in the program, and halves
-    # the bracket to round-off in ~50 of its 80 steps.
+    # the bracket to round-off in ~50 of its 80 steps. `flip=False` states that
+    # increase (the solver's default "detect" evaluates both ends and checks the
+    # bracket with `eqx.error_if`, a host callback that keeps the whole plan program
+    # out of JAX's persistent cache); the plan's pose check catches a bad root.
     tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
     lower = xs[jnp.maximum(i - 1, 0)]
     upper = xs[jnp.minimum(i + 1, GRID - 1)]
     sol = optx.root_find(
         fn,
-        optx.Bisection(rtol=tol, atol=tol),
+        optx.Bisection(rtol=tol, atol=tol, flip=False),
         xs[i],
         options=dict(lower=lower, upper=upper),
         max_steps=80,
