@@ -8,7 +8,7 @@ A planner is a strategy: an `equinox.Module` holding its options (all static), w
   Steps 2 and 3 found together by batched search and Levenberg-Marquardt refinement
   over closed plane loops, started from the ball's plan for spheres of several radii;
 - `ShootingPlanner`: any pair: shooting over plane-chart polylines on obj2 ending at
-  u2^f, with restarts in parallel (vmap) and Levenberg-Marquardt refinement, after
+  u2^f, with rounds of restarts and Levenberg-Marquardt refinement, after
   the reachability report has said the target is on the reachable leaf.
 
 `default_planner(pair)` picks one from what the surfaces declare (their `flat`,
@@ -384,8 +384,8 @@ class ConvexPlanePlanner(AbstractPlanner):
     exact plan (`BallPlanePlanner`'s polylines) for spheres with radii around obj1's
     radii of curvature, with p0 and pf carried to each ball through obj1's Gauss
     map, and are refined together by Levenberg-Marquardt through `jr.lift` over
-    their vertices: the middle radius alone first, then `restarts` candidates per
-    vmapped round.
+    their vertices: the middle radius alone first, then rounds of `restarts`
+    candidates.
 
     Needs `pair.obj2.flat` and `pair.obj1.strictly_convex`. Options: those of
     `AbstractPlanner`, and `seed` (the restarts' random radii; plans are
@@ -419,8 +419,7 @@ class ConvexPlanePlanner(AbstractPlanner):
 
         def make(k):
             # Round 0 refines the middle radius alone: it usually converges, and a
-            # lone candidate is much cheaper than a vmapped batch (whose
-            # Levenberg-Marquardt loop runs until its slowest member stops).
+            # lone candidate is much cheaper than a round of `restarts`.
             if k == 0:
                 scales = np.ones(1)
             elif k == 1:
@@ -444,7 +443,7 @@ class ShootingPlanner(AbstractPlanner):
     `RESULTS.unreachable` if not); then polylines in obj2's chart (p0's) from u2^0
     to u2^f, so that u2 ends exactly at the target, with `n_vertices` free interior
     vertices, started from random perturbations of the straight segment (one alone
-    first, then `restarts` per vmapped round), are refined by Levenberg-Marquardt
+    first, then rounds of `restarts`), are refined by Levenberg-Marquardt
     through `jr.lift` until one ends at the target.
 
     Works for every pair of surfaces. Options: those of `AbstractPlanner`, `seed`
@@ -602,9 +601,9 @@ def plan(
       chosen from the surfaces' capabilities.
     - `options` (without `planner`), building the default planner:
       `seed`: seed of the random restarts (plans are deterministic for a seed);
-      `restarts`: candidates refined in parallel per round (non-ball planners; the
-      first round refines a single candidate, which usually converges, and the
-      batched rounds run only if it does not); `n_vertices`: free vertices of the
+      `restarts`: candidates refined per round, in one program (non-ball
+      planners; the first round refines a single candidate, which usually
+      converges, and the later rounds run only if it does not); `n_vertices`: free vertices of the
       shooting polylines (any-pair planner); `rtol`, `atol`: lift tolerances;
       `tol`: accepted final error (default 1e-9 in float64, 1e-3 in float32);
       `n_save`: trajectory samples (default 801); `max_steps`.

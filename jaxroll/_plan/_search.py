@@ -4,7 +4,7 @@ best, refine").
 
 A candidate is a plane-chart polyline on obj2; its free vertices are refined by
 Levenberg-Marquardt (optimistix) through `jr.lift` until the lift ends at the target,
-a batch of candidates per vmapped call. Every program here is a module-level
+a batch of candidates per call. Every program here is a module-level
 `eqx.filter_jit` whose options are static arguments, so it compiles once per pair
 structure and options (a pair's array fields, e.g. an ellipsoid's axes, are traced).
 """
@@ -73,9 +73,8 @@ def refine_polyline(
         residual,
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
-        # Forward-mode Jacobians for few parameters (shooting's 8, against 7
-        # residuals: a little cheaper than 7 reverse passes through the lift and
-        # no checkpointing), reverse mode for the convex planner's 38.
+        # Forward mode (`refine_batch` uses it): one batched tangent pass through
+        # the lift, no checkpointed reverse pass to trace and compile.
         options=dict(jac="fwd" if forward else "bwd"),
         max_steps=n_iter,
         throw=False,
@@ -96,20 +95,28 @@ def refine_batch(
     atol: float,
     max_steps: int,
 ):
-    """`refine_polyline` vmapped over candidate polylines (C, V, 2); the Python
+    """`refine_polyline` over candidate polylines (C, V, 2), one after another in
+    one program (`lax.map`); the Python
     scalars and `free` are static. Returns refined vertices (C, V, 2) and residual
     norms (C,)."""
+    # Forward-mode Jacobians (diffrax.ForwardMode through the lift) and `lax.map`
+    # over the candidates, not `vmap`: batching Levenberg-Marquardt's loop around
+    # diffrax's loop, and transposing the checkpointed solve for reverse mode, were
+    # most of this program's tracing and compiling. Measured on a 2-core CPU for the
+    # ellipsoid (1, 0.8, 1.3) on the plane (38 free parameters, 7 residuals): first
+    # plan 53-65 s -> 33 s (tracing 16-22 s -> 6 s), a later plan 0.61 s -> 0.46 s.
     refine_opts = dict(
         rtol=rtol * 100,
         atol=atol * 100,
         max_steps=min(max_steps, REFINE_MAX_STEPS),
         n_iter=n_iter,
-        forward=2 * len(free) <= 12,
+        forward=True,
     )
     free_idx = jnp.asarray(free)
-    return jax.vmap(
-        lambda v: refine_polyline(pair, p0, pf, v, free_idx, **refine_opts)
-    )(candidates)
+    return jax.lax.map(
+        lambda v: refine_polyline(pair, p0, pf, v, free_idx, **refine_opts),
+        candidates,
+    )
 
 
 def search_rounds(
