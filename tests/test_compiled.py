@@ -87,6 +87,20 @@ def test_ball_plane_plan_has_no_host_callback():
     assert "callback" not in _hlo(plan_many, p0[None], pf[None]).lower()
 
 
+def test_convex_planner_candidates_have_no_host_callback():
+    # The ellipsoid planner's first program builds balls of traced radii; building
+    # them through `jr.Sphere(radius)` put its positivity check (a host callback) in.
+    from jaxroll._plan._plan import _validate
+    from jaxroll._plan._search import equivalent_ball_candidates
+
+    p0 = _validate(ELLIPSOID_PLANE, jnp.array([0.1, 0.2, 0, 0, 0.3]), "p0")
+    pf = _validate(ELLIPSOID_PLANE, jnp.array([0.3, 0.2, 1, -0.5, 0.2]), "pf")
+    text = equivalent_ball_candidates.lower(
+        ELLIPSOID_PLANE, p0, pf, jnp.array([0.9, 1.1])
+    ).as_text()
+    assert "callback" not in text.lower()
+
+
 @pytest.fixture(scope="module")
 def warm_lift():
     p0 = jnp.zeros(5)

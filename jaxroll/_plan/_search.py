@@ -163,7 +163,12 @@ def equivalent_ball_candidates(pair, p0, pf, radii):
     obj1 = pair.obj1
 
     def candidate(radius):
-        ball = ContactPair(Sphere(radius), Plane())
+        # The radius (r_mid times a positive scale) is put into a built ball:
+        # `Sphere(radius)` would check a traced radius with `eqx.error_if`, a host
+        # callback that kept this program out of JAX's persistent cache.
+        ball = ContactPair(
+            eqx.tree_at(lambda s: s.radius, Sphere(1.0), radius), Plane()
+        )
 
         def on_ball(p):
             g = obj1.frame(p.u1, p.chart1)
