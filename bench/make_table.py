@@ -183,19 +183,37 @@ def make_table(results_dir=HERE / "results") -> str:
 
 
 def startup_table(results_dir=HERE / "results") -> str:
-    """The cold and warm wall times of `jaxroll demo` (bench/startup.py's file)."""
+    """The start-up latency table of `bench/startup.py` (its file's `markdown`,
+    every row it measured, each tree it compared), with the machine, date, trees
+    and load underneath."""
     path = Path(results_dir) / "startup.json"
     try:
         data = json.loads(path.read_text())
-        rows = [r for r in data["results"] if r.get("command") == "jaxroll demo"]
+        table = data["markdown"]
+        if not isinstance(table, str) or not table.strip():
+            raise ValueError("no table")
     except (OSError, ValueError, KeyError, TypeError):
         return "_Not measured yet: run `python bench/startup.py`._"
-    lines = ["| jaxroll demo | wall time |", "|---|---|"]
-    lines += [f"| {r.get('cache', '')} | {_fmt('', r.get('wall_s'))} s |" for r in rows]
+    notes = []
+    trees = data.get("trees")
+    if isinstance(trees, dict) and trees:
+        notes.append(
+            "trees: "
+            + ", ".join(
+                f"`{label}` = {t.get('commit', '?')}"
+                for label, t in trees.items()
+                if isinstance(t, dict)
+            )
+        )
+    if data.get("rounds"):
+        notes.append(f"{data['rounds']} round(s), every cell a fresh process")
     machine = _machine_line(data)
     if machine:
-        lines += ["", f"_{machine}_"]
-    return "\n".join(lines)
+        notes.append(machine)
+    end = data.get("load_average_at_end")
+    if isinstance(end, list) and end and isinstance(end[0], (int, float)):
+        notes.append(f"load average at the end {end[0]:.2f}")
+    return table.rstrip() + ("\n\n_" + "; ".join(notes) + "._" if notes else "")
 
 
 def _replace_block(text: str, name: str, content: str) -> str | None:

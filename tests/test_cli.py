@@ -449,6 +449,45 @@ def test_bench_table_only(capsys, tmp_path):
     assert "broken.json: unreadable" in out
 
 
+def test_readme_startup_block_is_the_latency_table(tmp_path):
+    # `make_table --readme` rewrites the README's startup block from startup.json:
+    # the whole latency table that bench/startup.py wrote, and where it was measured.
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        import make_table
+    finally:
+        sys.path.pop(0)
+    results = tmp_path / "results"
+    results.mkdir()
+    table = "| call | tree | empty cache: first |\n|---|---|---|\n| `jr.plan` | after | 2 s |"
+    (results / "startup.json").write_text(
+        json.dumps(
+            {
+                "markdown": table,
+                "trees": {
+                    "before": {"commit": "abc1234"},
+                    "after": {"commit": "def5678"},
+                },
+                "rounds": 1,
+                "machine": {"cpu": "Some CPU", "nproc": 2, "jax": "0.10.2"},
+                "date": "2026-12-22 00:49 UTC",
+            }
+        )
+    )
+    readme = tmp_path / "README.md"
+    readme.write_text(
+        "x\n<!-- bench-table:start -->\n<!-- bench-table:end -->\n"
+        "<!-- startup:start -->\nold\n<!-- startup:end -->\n"
+    )
+    assert make_table.update_readme(readme, "| t |", results)
+    text = readme.read_text()
+    assert table in text and "old" not in text
+    assert "`before` = abc1234, `after` = def5678" in text
+    assert "Some CPU" in text and "2026-12-22 00:49 UTC" in text
+    (results / "startup.json").write_text("{")
+    assert "Not measured yet" in make_table.startup_table(results)
+
+
 # ---------------------------------------------------- real processes
 
 
