@@ -603,8 +603,8 @@ def plan(
       `seed`: seed of the random restarts (plans are deterministic for a seed);
       `restarts`: candidates refined per round, in one program (non-ball
       planners; the first round refines a single candidate, which usually
-      converges, and the later rounds run only if it does not); `n_vertices`: free vertices of the
-      shooting polylines (any-pair planner); `rtol`, `atol`: lift tolerances;
+      converges, and the later rounds run only if it does not); `n_vertices`:
+      free vertices of the shooting polylines (any-pair planner); `rtol`, `atol`: lift tolerances;
       `tol`: accepted final error (default 1e-9 in float64, 1e-3 in float32);
       `n_save`: trajectory samples (default 801); `max_steps`.
     - `progress_meter`: a diffrax progress meter (default none): the final lift's

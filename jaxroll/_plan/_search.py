@@ -41,12 +41,14 @@ def pose_residual(pair, p, pf_point, pf_rot):
     return jnp.concatenate([c1 - pf_point, w])
 
 
-def refine_polyline(
-    pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter, forward=False
-):
+def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter):
     """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
     polyline on obj2, through `jr.lift`, so that the lift ends at `pf`. Returns the
-    refined vertices and the final residual norm."""
+    refined vertices and the final residual norm.
+
+    Jacobians are forward-mode (`diffrax.ForwardMode` through the lift, LM's
+    `jac="fwd"`): one batched tangent pass, no checkpointed reverse pass to trace,
+    transpose and compile (see `refine_batch`)."""
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
 
@@ -61,7 +63,7 @@ def refine_polyline(
             atol=atol,
             n_save=2,
             max_steps=max_steps,
-            adjoint=diffrax.ForwardMode() if forward else None,
+            adjoint=diffrax.ForwardMode(),
             throw=False,
         )
         r = pose_residual(pair, traj.final, pf_point, pf_rot)
@@ -73,9 +75,7 @@ def refine_polyline(
         residual,
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
-        # Forward mode (`refine_batch` uses it): one batched tangent pass through
-        # the lift, no checkpointed reverse pass to trace and compile.
-        options=dict(jac="fwd" if forward else "bwd"),
+        options=dict(jac="fwd"),
         max_steps=n_iter,
         throw=False,
     )
@@ -96,21 +96,19 @@ def refine_batch(
     max_steps: int,
 ):
     """`refine_polyline` over candidate polylines (C, V, 2), one after another in
-    one program (`lax.map`); the Python
-    scalars and `free` are static. Returns refined vertices (C, V, 2) and residual
-    norms (C,)."""
-    # Forward-mode Jacobians (diffrax.ForwardMode through the lift) and `lax.map`
-    # over the candidates, not `vmap`: batching Levenberg-Marquardt's loop around
-    # diffrax's loop, and transposing the checkpointed solve for reverse mode, were
-    # most of this program's tracing and compiling. Measured on a 2-core CPU for the
-    # ellipsoid (1, 0.8, 1.3) on the plane (38 free parameters, 7 residuals): first
-    # plan 53-65 s -> 33 s (tracing 16-22 s -> 6 s), a later plan 0.61 s -> 0.46 s.
+    one program (`lax.map`); the Python scalars and `free` are static. Returns
+    refined vertices (C, V, 2) and residual norms (C,)."""
+    # `lax.map` over the candidates, not `vmap`, and forward-mode Jacobians: batching
+    # Levenberg-Marquardt's loop around diffrax's loop, and transposing the
+    # checkpointed solve of reverse mode, were most of this program's tracing and
+    # compiling. Side by side on a 2-core CPU, fresh processes: the first plan of an
+    # ellipsoid (1, 0.8, 1.3) on the plane 72.5 s -> 41.0 s (later plans 0.77 ->
+    # 0.58 s), of a ball on a ball of radius 2 91 s -> 54 s (0.47 -> 0.26 s).
     refine_opts = dict(
         rtol=rtol * 100,
         atol=atol * 100,
         max_steps=min(max_steps, REFINE_MAX_STEPS),
         n_iter=n_iter,
-        forward=True,
     )
     free_idx = jnp.asarray(free)
     return jax.lax.map(
