@@ -57,6 +57,7 @@ from ._surface import (
     _is_concrete,
     _param,
     _positive_param,
+    _static_chart,
 )
 
 # Half-width of every chart's domain (angles, radians); see the module docstring.
@@ -78,9 +79,18 @@ _ROTATIONS = tuple(np.stack(cols, axis=1) for cols in _AXES)
 _CHART_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
+def _rotation(i, dtype) -> Array:
+    """`R_i` (3, 3) of chart `i`, a Python int or a traced index: the chart enters
+    only through this constant, so the hooks take a traced chart without a
+    `lax.switch` over six copies of the ray root (`branch_free_charts`)."""
+    if _static_chart(i) is not None:
+        return jnp.asarray(_ROTATIONS[_static_chart(i)], dtype)
+    return jnp.asarray(np.stack(_ROTATIONS), dtype)[i]
+
+
 def _direction(q, i):
     """`d(q)` of chart `i` and its derivatives `d_u, d_v, d_uu, d_vv` (`d_uv = 0`)."""
-    R = jnp.asarray(_ROTATIONS[i], q.dtype)
+    R = _rotation(i, q.dtype)
     tu, tv = jnp.tan(q[0]), jnp.tan(q[1])
     su, sv = 1 + tu**2, 1 + tv**2
     d = R @ jnp.stack([tu, tv, jnp.ones_like(tu)])
@@ -119,6 +129,10 @@ class _AbstractImplicit(AbstractSurface):
     @abc.abstractmethod
     def _ray(self, w: Point) -> Array:
         """Distance `t` with `F(c + t w) = 0` for a unit direction `w` (3,)."""
+
+    @property
+    def branch_free_charts(self) -> bool:
+        return True
 
     @property
     def num_charts(self) -> int:
@@ -190,7 +204,7 @@ class _AbstractImplicit(AbstractSurface):
         point = _check_point(point)
 
         def inv(x, i):
-            y = jnp.asarray(_ROTATIONS[i], x.dtype).T @ (x - self._center(x.dtype))
+            y = _rotation(i, x.dtype).T @ (x - self._center(x.dtype))
             return jnp.stack([jnp.arctan2(y[0], y[2]), jnp.arctan2(y[1], y[2])])
 
         return _chart_switch(self, chart, inv, point)

@@ -184,6 +184,17 @@ class AbstractSurface(eqx.Module):
         return None
 
     @property
+    def branch_free_charts(self) -> bool:
+        """Whether the chart hooks (`_embed`, `_jet`, and `_frame`, `_geometry` and
+        `inverse` where overridden) take a traced chart index themselves, with the
+        chart entering only as an index into constants (signs, permutations,
+        shifts) and no Python branch on it. The one chart dispatch then calls the
+        hook once instead of building a `lax.switch` over the atlas, whose every
+        branch nested jvps (lifts, brackets, planners) would carry. False by
+        default: a surface says so only when its hooks are written that way."""
+        return False
+
+    @property
     def strictly_convex(self) -> bool:
         """Whether the surface is closed and strictly convex (positive definite
         curvature form everywhere, outward normals), so that it rolls on a plane
@@ -351,14 +362,17 @@ def _chart_switch(surface: AbstractSurface, chart: ChartIndex, fn: Callable, x):
 
     A chart known at trace time (see `_static_chart`), or a one-chart atlas, calls
     `fn` for that chart directly (nothing to switch over inside nested jvps); a
-    traced index switches over the atlas with `lax.switch`. An out-of-range traced
-    index is clamped here; its domain is empty (`_domain_arrays`), so status
+    traced index switches over the atlas with `lax.switch`, unless the surface's
+    hooks take the traced index themselves (`branch_free_charts`: one call, no
+    branches). An out-of-range traced index is clamped here; its domain is empty (`_domain_arrays`), so status
     functions report the point as outside."""
     i = _static_chart(chart)
     if i is not None:
         return fn(x, i)
     if surface.num_charts == 1:
         return fn(x, 0)
+    if surface.branch_free_charts:
+        return fn(x, jnp.clip(chart, 0, surface.num_charts - 1))
     branches = [lambda x, i=i: fn(x, i) for i in range(surface.num_charts)]
     return jax.lax.switch(jnp.clip(chart, 0, surface.num_charts - 1), branches, x)
 
@@ -399,13 +413,39 @@ def _project_to_chart(surface: AbstractSurface, point: Point, i: int) -> Coords:
 # -------------------------------------------------------------------- built-ins
 
 
+# The paper's two sphere charts are one map g(u, v) = (cos u cos v, cos u sin v, sin u)
+# followed by a signed permutation: chart i's component k is
+# _SPHERE_SIGN[i][k] * g[_SPHERE_PERM[i][k]] (chart 0: f = (g0, -g1, g2); chart 1:
+# f-bar = (-g0, g2, g1)), scaled by the semi-axes. Written with the chart as an index
+# into these constants, the formulas take a traced chart without a `lax.switch`
+# (`AbstractSurface.branch_free_charts`): one evaluation instead of one per branch
+# under the nested jvps of lifts and brackets.
+_SPHERE_PERM = ((0, 1, 2), (0, 2, 1))
+_SPHERE_SIGN = ((1.0, -1.0, 1.0), (-1.0, 1.0, 1.0))
+
+
+def _signed_permutation(i, dtype):
+    """`(perm (3,), sign (3,))` of sphere chart `i` (a Python int or a traced index)."""
+    if _static_chart(i) is not None:
+        k = _static_chart(i)
+        return np.asarray(_SPHERE_PERM[k]), jnp.asarray(_SPHERE_SIGN[k], dtype)
+    return (
+        jnp.asarray(_SPHERE_PERM, jnp.int32)[i],
+        jnp.asarray(_SPHERE_SIGN, dtype)[i],
+    )
+
+
+def _sphere_map(i, dtype, a, b, c):
+    """`x -> axes * sign * x[perm]`: chart `i` of the sphere map `g`, scaled."""
+    perm, sign = _signed_permutation(i, dtype)
+    scale = jnp.stack([a, b, c]) * sign
+    return lambda x: scale * x[perm]
+
+
 def _sphere_chart(q, i, a, b, c):
     u, v = q[0], q[1]
     cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
-    if i == 0:  # the paper's f
-        return jnp.stack([a * cu * cv, -b * cu * sv, c * su])
-    # the paper's f-bar
-    return jnp.stack([-a * cu * cv, b * su, c * cu * sv])
+    return _sphere_map(i, q.dtype, a, b, c)(jnp.stack([cu * cv, cu * sv, su]))
 
 
 def _sphere_jet(q, i, a, b, c):
@@ -413,21 +453,15 @@ def _sphere_jet(q, i, a, b, c):
     u, v = q[0], q[1]
     cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
     z = jnp.zeros_like(u)
-    if i == 0:
-        f = jnp.stack([a * cu * cv, -b * cu * sv, c * su])
-        fu = jnp.stack([-a * su * cv, b * su * sv, c * cu])
-        fv = jnp.stack([-a * cu * sv, -b * cu * cv, z])
-        fuv = jnp.stack([a * su * sv, b * su * cv, z])
-        fvv = jnp.stack([-a * cu * cv, b * cu * sv, z])
-    else:
-        f = jnp.stack([-a * cu * cv, b * su, c * cu * sv])
-        fu = jnp.stack([a * su * cv, b * cu, -c * su * sv])
-        fv = jnp.stack([a * cu * sv, z, c * cu * cv])
-        fuv = jnp.stack([-a * su * sv, z, -c * su * cv])
-        fvv = jnp.stack([a * cu * cv, z, -c * cu * sv])
-    # Both charts are f(u, v) with f_uu = -f componentwise up to the axis scales.
-    fuu = -f
-    return jet_from_columns(f, fu, fv, fuu, fuv, fvv)
+    m = _sphere_map(i, q.dtype, a, b, c)
+    g = jnp.stack([cu * cv, cu * sv, su])
+    gu = jnp.stack([-su * cv, -su * sv, cu])
+    gv = jnp.stack([-cu * sv, cu * cv, z])
+    guv = jnp.stack([su * sv, -su * cv, z])
+    gvv = jnp.stack([-cu * cv, -cu * sv, z])
+    f = m(g)
+    # g_uu = -g, so f_uu = -f in both charts.
+    return jet_from_columns(f, m(gu), m(gv), -f, m(guv), m(gvv))
 
 
 def _sphere_frame(q, i, r) -> PointFrame:
@@ -435,12 +469,10 @@ def _sphere_frame(q, i, r) -> PointFrame:
     `|f_u| = r`, the outward normal `n = f / r` and `x = f_u / r`, and
     `normal_scale = |cos u|`."""
     cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
-    if i == 0:
-        n = jnp.stack([cu * cv, -cu * sv, su])
-        x = jnp.stack([-su * cv, su * sv, cu])
-    else:
-        n = jnp.stack([-cu * cv, su, cu * sv])
-        x = jnp.stack([su * cv, cu, -su * sv])
+    one = jnp.ones((), q.dtype)
+    m = _sphere_map(i, q.dtype, one, one, one)
+    n = m(jnp.stack([cu * cv, cu * sv, su]))
+    x = m(jnp.stack([-su * cv, -su * sv, cu]))
     frame = jnp.stack([x, jnp.cross(n, x), n], axis=1)
     return PointFrame(point=r * n, frame=frame, normal_scale=jnp.abs(cu))
 
@@ -454,7 +486,7 @@ def _sphere_geometry(q, i, r) -> Geometry:
     _, jac, _ = _sphere_jet(q, i, r, r, r)
     cu, su = jnp.cos(q[0]), jnp.sin(q[0])
     zero = jnp.zeros_like(cu)
-    sign = 1.0 if i == 0 else -1.0
+    sign = jnp.asarray((1.0, -1.0), q.dtype)[i]
     metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
     cu_safe = jnp.where(cu == 0, 1.0, cu)
     return Geometry(
@@ -469,13 +501,14 @@ def _sphere_geometry(q, i, r) -> Geometry:
 
 
 def _sphere_inverse(point, i, a, b, c):
-    x, y, z = point[0] / a, point[1] / b, point[2] / c
-    r = safe_norm(jnp.stack([x, y, z]))
-    r = jnp.where(r == 0, 1.0, r)
-    x, y, z = x / r, y / r, z / r
-    if i == 0:
-        return jnp.stack([jnp.arcsin(jnp.clip(z, -1, 1)), jnp.arctan2(-y, x)])
-    return jnp.stack([jnp.arcsin(jnp.clip(y, -1, 1)), jnp.arctan2(z, -x)])
+    x = point / jnp.stack([a, b, c])
+    r = safe_norm(x)
+    x = x / jnp.where(r == 0, 1.0, r)
+    # Undo chart i's signed permutation: g[perm[k]] = sign[k] * x[k].
+    # both signed permutations are involutions.
+    perm, sign = _signed_permutation(i, point.dtype)
+    g = sign * x[perm]
+    return jnp.stack([jnp.arcsin(jnp.clip(g[2], -1, 1)), jnp.arctan2(g[1], g[0])])
 
 
 _SPHERE_DOMAIN = ((-math.pi / 2, -math.pi), (math.pi / 2, math.pi))
@@ -495,6 +528,10 @@ class _AbstractEllipsoidal(AbstractSurface):
 
     @property
     def strictly_convex(self) -> bool:
+        return True
+
+    @property
+    def branch_free_charts(self) -> bool:
         return True
 
     @property
@@ -626,6 +663,21 @@ def _wrap(a):
 _TORUS_SHIFTS = ((0.0, 0.0), (math.pi, math.pi), (math.pi / 2, math.pi / 2))
 
 
+def _torus_shift(i, dtype) -> tuple[Any, Any]:
+    """`(du, dv)` of torus chart `i`, a Python int or a traced index."""
+    if _static_chart(i) is not None:
+        return _TORUS_SHIFTS[_static_chart(i)]
+    shift = jnp.asarray(_TORUS_SHIFTS, dtype)[i]
+    return shift[0], shift[1]
+
+
+def _angle_shift(i, step: float, dtype):
+    """`i * step` for a Python int or a traced chart index `i`."""
+    if _static_chart(i) is not None:
+        return _static_chart(i) * step
+    return jnp.asarray(i, dtype) * step
+
+
 class Torus(AbstractSurface):
     """Torus of tube radius `r` around a circle of radius `R` (R > r > 0) in the xy
     plane: chart 0 `((R + r cos v) cos u, (R + r cos v) sin u, r sin v)` on
@@ -651,6 +703,10 @@ class Torus(AbstractSurface):
         self.R, self.r = R_, r_
 
     @property
+    def branch_free_charts(self) -> bool:
+        return True
+
+    @property
     def num_charts(self) -> int:
         return 3
 
@@ -659,14 +715,14 @@ class Torus(AbstractSurface):
 
     def _embed(self, q, i):
         R, r = self.R.astype(q.dtype), self.r.astype(q.dtype)
-        du, dv = _TORUS_SHIFTS[i]
+        du, dv = _torus_shift(i, q.dtype)
         u, v = q[0] + du, q[1] + dv
         w = R + r * jnp.cos(v)
         return jnp.stack([w * jnp.cos(u), w * jnp.sin(u), r * jnp.sin(v)])
 
     def _jet(self, q, i):
         R, r = self.R.astype(q.dtype), self.r.astype(q.dtype)
-        du, dv = _TORUS_SHIFTS[i]
+        du, dv = _torus_shift(i, q.dtype)
         u, v = q[0] + du, q[1] + dv
         cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
         w = R + r * cv
@@ -687,7 +743,7 @@ class Torus(AbstractSurface):
             rho = safe_norm(x[:2])
             u = jnp.arctan2(x[1], x[0])
             v = jnp.arctan2(x[2], rho - R)
-            du, dv = _TORUS_SHIFTS[i]
+            du, dv = _torus_shift(i, x.dtype)
             return jnp.stack([_wrap(u - du), _wrap(v - dv)])
 
         return _chart_switch(self, chart, inv, point)
@@ -703,6 +759,10 @@ class Cylinder(AbstractSurface):
         self.radius = _positive_param("radius", radius, "Cylinder")
 
     @property
+    def branch_free_charts(self) -> bool:
+        return True
+
+    @property
     def num_charts(self) -> int:
         return 2
 
@@ -711,12 +771,12 @@ class Cylinder(AbstractSurface):
 
     def _embed(self, q, i):
         r = self.radius.astype(q.dtype)
-        u = q[0] + i * jnp.pi
+        u = q[0] + _angle_shift(i, math.pi, q.dtype)
         return jnp.stack([r * jnp.cos(u), r * jnp.sin(u), q[1]])
 
     def _jet(self, q, i):
         r = self.radius.astype(q.dtype)
-        u = q[0] + i * jnp.pi
+        u = q[0] + _angle_shift(i, math.pi, q.dtype)
         cu, su = jnp.cos(u), jnp.sin(u)
         z = jnp.zeros_like(u)
         one = jnp.ones_like(u)
@@ -729,7 +789,12 @@ class Cylinder(AbstractSurface):
 
     def inverse(self, point, chart=0):
         def inv(x, i):
-            return jnp.stack([_wrap(jnp.arctan2(x[1], x[0]) - i * jnp.pi), x[2]])
+            return jnp.stack(
+                [
+                    _wrap(jnp.arctan2(x[1], x[0]) - _angle_shift(i, math.pi, x.dtype)),
+                    x[2],
+                ]
+            )
 
         return _chart_switch(self, chart, inv, _check_point(point))
 

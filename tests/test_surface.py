@@ -7,6 +7,7 @@ import math
 
 import equinox as eqx
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -469,3 +470,79 @@ def test_declared_capabilities():
     assert g.solution is None
     for t in (0.0, 0.5, 1.0):
         np.testing.assert_allclose(g(t), g_ref(t), atol=1e-8)
+
+
+# ------------------------------------------------------- branch-free charts
+
+BRANCH_FREE = dict(SURFACES, superquadric=jr.Superquadric(1.0, 0.8, 0.6, 0.5, 0.5))
+HOOKS = ("embed", "jet", "frame", "local_geometry")
+
+
+def _cond_branch_counts(jaxpr) -> list[int]:
+    """Branch counts of every `cond` (`lax.switch`) in a jaxpr, nested ones too."""
+    counts = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond":
+            counts.append(len(eqn.params["branches"]))
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            counts += _cond_branch_counts(sub)
+    return counts
+
+
+@pytest.fixture(scope="module")
+def traced_chart_hooks():
+    """One jitted program per hook: a hook at a traced chart, and the same hook
+    dispatched by hand with `lax.switch` over its static-chart calls (the generic
+    route); `inverse` of the embedded point both ways too."""
+
+    def both(surface, name, q, chart):
+        fn = lambda q, c: getattr(surface, name)(q, c)
+        branches = [lambda q, i=i: fn(q, i) for i in range(surface.num_charts)]
+        return fn(q, chart), jax.lax.switch(chart, branches, q)
+
+    def inverse(surface, q, chart):
+        point = surface.embed(q, chart)
+        branches = [
+            lambda x, i=i: surface.inverse(x, i) for i in range(surface.num_charts)
+        ]
+        return surface.inverse(point, chart), jax.lax.switch(chart, branches, point)
+
+    return (
+        eqx.filter_jit(both),
+        eqx.filter_jit(inverse),
+    )
+
+
+@pytest.mark.parametrize("name", sorted(BRANCH_FREE))
+def test_branch_free_charts_match_the_switch(name, traced_chart_hooks):
+    """The built-ins take a traced chart in their hooks (`branch_free_charts`): at
+    every chart their values equal the generic `lax.switch` over the static-chart
+    calls, and the traced-chart program of `local_geometry` has no switch over the
+    atlas (a user `jr.Atlas`, whose charts are opaque functions, keeps one)."""
+    surface = BRANCH_FREE[name]
+    assert surface.branch_free_charts
+    both, inverse = traced_chart_hooks
+    margin = 0.3 if name != "superquadric" else 0.2
+    for i in range(surface.num_charts):
+        chart = jnp.asarray(i, jnp.int32)
+        for q in _random_points(surface, i, 3, seed=i, margin=margin):
+            for hook in HOOKS:
+                got, ref = both(surface, hook, q, chart)
+                for a, b in zip(
+                    jax.tree.leaves(got), jax.tree.leaves(ref), strict=True
+                ):
+                    np.testing.assert_allclose(a, b, rtol=TOL, atol=TOL)
+            got, ref = inverse(surface, q, chart)
+            np.testing.assert_allclose(got, ref, atol=TOL)
+            np.testing.assert_allclose(got, q, atol=1e-8 if FLOAT64 else 1e-4)
+    q = jnp.array([0.1, 0.2])
+    geometry = lambda q, c: surface.local_geometry(q, c)
+    counts = _cond_branch_counts(jax.make_jaxpr(geometry)(q, jnp.int32(0)).jaxpr)
+    assert surface.num_charts not in counts, counts
+
+
+def test_user_atlas_keeps_the_switch(newton_atlas):
+    assert not newton_atlas.branch_free_charts
+    geometry = lambda q, c: newton_atlas.local_geometry(q, c)
+    jaxpr = jax.make_jaxpr(geometry)(jnp.array([0.1, 0.2]), jnp.int32(0)).jaxpr
+    assert 2 in _cond_branch_counts(jaxpr)
