@@ -22,10 +22,12 @@ It prints the status, the final error, the pad margins over all samples, and the
 no-slip / no-spin check of the poses (`jr.pose_check`).
 
 Cost: compilation. The shooting refinement through the lift on the implicit surface
-and the region step through it are two large programs (measured on a shared 2-core
-machine at load 5-7: about 1.5 min to trace and 4 min to compile each; the
-reachability check about 50 s): some 10 minutes before the first plan; then seconds
-per plan. `--small` samples the trajectory at 801 points instead of 1601.
+and the region step through it are two large programs: with `--small`, about 3.3 min
+before the first plan on a 2-core AMD EPYC at load 1.2-1.4 (8.4 min before the
+implicit surface's charts became branch-free, `jr.Superquadric.branch_free_charts`:
+the six-way chart switch put six copies of the ray root under every derivative);
+then seconds per plan. `--small` samples the trajectory at 801 points instead of
+1601.
 
     python examples/fingertip_superquadric.py [--small] [--picture showcase.png]
 """
