@@ -425,10 +425,7 @@ _SPHERE_SIGN = ((1.0, -1.0, 1.0), (-1.0, 1.0, 1.0))
 
 
 def _signed_permutation(i, dtype):
-    """`(perm (3,), sign (3,))` of sphere chart `i` (a Python int or a traced index)."""
-    if _static_chart(i) is not None:
-        k = _static_chart(i)
-        return np.asarray(_SPHERE_PERM[k]), jnp.asarray(_SPHERE_SIGN[k], dtype)
+    """`(perm (3,), sign (3,))` of sphere chart `i`, a traced index."""
     return (
         jnp.asarray(_SPHERE_PERM, jnp.int32)[i],
         jnp.asarray(_SPHERE_SIGN, dtype)[i],
@@ -436,16 +433,23 @@ def _signed_permutation(i, dtype):
 
 
 def _sphere_map(i, dtype, a, b, c):
-    """`x -> axes * sign * x[perm]`: chart `i` of the sphere map `g`, scaled."""
+    """`x -> axes * sign * x[perm]` for `x` a sequence of 3 scalars: chart `i` of
+    the sphere map `g`, scaled. A static chart indexes `x` in Python (no gather in
+    the program); a traced one gathers with its index."""
+    k = _static_chart(i)
+    if k is not None:
+        perm, sign = _SPHERE_PERM[k], _SPHERE_SIGN[k]
+        scale = [s * ax for s, ax in zip(sign, (a, b, c), strict=True)]
+        return lambda x: jnp.stack([scale[j] * x[perm[j]] for j in range(3)])
     perm, sign = _signed_permutation(i, dtype)
     scale = jnp.stack([a, b, c]) * sign
-    return lambda x: scale * x[perm]
+    return lambda x: scale * jnp.stack(x)[perm]
 
 
 def _sphere_chart(q, i, a, b, c):
     u, v = q[0], q[1]
     cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
-    return _sphere_map(i, q.dtype, a, b, c)(jnp.stack([cu * cv, cu * sv, su]))
+    return _sphere_map(i, q.dtype, a, b, c)((cu * cv, cu * sv, su))
 
 
 def _sphere_jet(q, i, a, b, c):
@@ -454,14 +458,13 @@ def _sphere_jet(q, i, a, b, c):
     cu, su, cv, sv = jnp.cos(u), jnp.sin(u), jnp.cos(v), jnp.sin(v)
     z = jnp.zeros_like(u)
     m = _sphere_map(i, q.dtype, a, b, c)
-    g = jnp.stack([cu * cv, cu * sv, su])
-    gu = jnp.stack([-su * cv, -su * sv, cu])
-    gv = jnp.stack([-cu * sv, cu * cv, z])
-    guv = jnp.stack([su * sv, -su * cv, z])
-    gvv = jnp.stack([-cu * cv, -cu * sv, z])
-    f = m(g)
+    f = m((cu * cv, cu * sv, su))
+    fu = m((-su * cv, -su * sv, cu))
+    fv = m((-cu * sv, cu * cv, z))
+    fuv = m((su * sv, -su * cv, z))
+    fvv = m((-cu * cv, -cu * sv, z))
     # g_uu = -g, so f_uu = -f in both charts.
-    return jet_from_columns(f, m(gu), m(gv), -f, m(guv), m(gvv))
+    return jet_from_columns(f, fu, fv, -f, fuv, fvv)
 
 
 def _sphere_frame(q, i, r) -> PointFrame:
@@ -471,8 +474,8 @@ def _sphere_frame(q, i, r) -> PointFrame:
     cu, su, cv, sv = jnp.cos(q[0]), jnp.sin(q[0]), jnp.cos(q[1]), jnp.sin(q[1])
     one = jnp.ones((), q.dtype)
     m = _sphere_map(i, q.dtype, one, one, one)
-    n = m(jnp.stack([cu * cv, cu * sv, su]))
-    x = m(jnp.stack([-su * cv, -su * sv, cu]))
+    n = m((cu * cv, cu * sv, su))
+    x = m((-su * cv, -su * sv, cu))
     frame = jnp.stack([x, jnp.cross(n, x), n], axis=1)
     return PointFrame(point=r * n, frame=frame, normal_scale=jnp.abs(cu))
 
@@ -486,7 +489,8 @@ def _sphere_geometry(q, i, r) -> Geometry:
     _, jac, _ = _sphere_jet(q, i, r, r, r)
     cu, su = jnp.cos(q[0]), jnp.sin(q[0])
     zero = jnp.zeros_like(cu)
-    sign = jnp.asarray((1.0, -1.0), q.dtype)[i]
+    k = _static_chart(i)
+    sign = (1.0, -1.0)[k] if k is not None else jnp.asarray((1.0, -1.0), q.dtype)[i]
     metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
     cu_safe = jnp.where(cu == 0, 1.0, cu)
     return Geometry(
@@ -505,9 +509,9 @@ def _sphere_inverse(point, i, a, b, c):
     r = safe_norm(x)
     x = x / jnp.where(r == 0, 1.0, r)
     # Undo chart i's signed permutation: g[perm[k]] = sign[k] * x[k].
-    # both signed permutations are involutions.
-    perm, sign = _signed_permutation(i, point.dtype)
-    g = sign * x[perm]
+    # Both signed permutations are involutions: g = sign * x[perm].
+    one = jnp.ones((), point.dtype)
+    g = _sphere_map(i, point.dtype, one, one, one)((x[0], x[1], x[2]))
     return jnp.stack([jnp.arcsin(jnp.clip(g[2], -1, 1)), jnp.arctan2(g[1], g[0])])
 
 
