@@ -364,8 +364,8 @@ def _chart_switch(surface: AbstractSurface, chart: ChartIndex, fn: Callable, x):
     `fn` for that chart directly (nothing to switch over inside nested jvps); a
     traced index switches over the atlas with `lax.switch`, unless the surface's
     hooks take the traced index themselves (`branch_free_charts`: one call, no
-    branches). An out-of-range traced index is clamped here; its domain is empty (`_domain_arrays`), so status
-    functions report the point as outside."""
+    branches). An out-of-range traced index is clamped here; its domain is empty
+    (`_domain_arrays`), so status functions report the point as outside."""
     i = _static_chart(chart)
     if i is not None:
         return fn(x, i)
@@ -508,8 +508,7 @@ def _sphere_inverse(point, i, a, b, c):
     x = point / jnp.stack([a, b, c])
     r = safe_norm(x)
     x = x / jnp.where(r == 0, 1.0, r)
-    # Undo chart i's signed permutation: g[perm[k]] = sign[k] * x[k].
-    # Both signed permutations are involutions: g = sign * x[perm].
+    # Undo chart i's signed permutation; both are involutions, so g = sign * x[perm].
     one = jnp.ones((), point.dtype)
     g = _sphere_map(i, point.dtype, one, one, one)((x[0], x[1], x[2]))
     return jnp.stack([jnp.arcsin(jnp.clip(g[2], -1, 1)), jnp.arctan2(g[1], g[0])])
