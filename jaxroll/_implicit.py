@@ -52,12 +52,12 @@ from ._misc import as_float, eps, safe_norm
 from ._results import RESULTS, raise_if_failed
 from ._surface import (
     AbstractSurface,
+    _chart_constant,
     _chart_switch,
     _check_point,
     _is_concrete,
     _param,
     _positive_param,
-    _static_chart,
 )
 
 # Half-width of every chart's domain (angles, radians); see the module docstring.
@@ -83,9 +83,7 @@ def _rotation(i, dtype) -> Array:
     """`R_i` (3, 3) of chart `i`, a Python int or a traced index: the chart enters
     only through this constant, so the hooks take a traced chart without a
     `lax.switch` over six copies of the ray root (`branch_free_charts`)."""
-    if _static_chart(i) is not None:
-        return jnp.asarray(_ROTATIONS[_static_chart(i)], dtype)
-    return jnp.asarray(np.stack(_ROTATIONS), dtype)[i]
+    return _chart_constant(_ROTATIONS, i, dtype)
 
 
 def _direction(q, i):

@@ -377,6 +377,16 @@ def _chart_switch(surface: AbstractSurface, chart: ChartIndex, fn: Callable, x):
     return jax.lax.switch(jnp.clip(chart, 0, surface.num_charts - 1), branches, x)
 
 
+def _chart_constant(table, i, dtype) -> Array:
+    """Row `i` of a per-chart constant `table` (nested tuples, one row per chart) in
+    `dtype`: a constant for a static chart, a gather for a traced one. How the
+    hooks of a `branch_free_charts` surface see their chart."""
+    k = _static_chart(i)
+    if k is not None:
+        return jnp.asarray(np.asarray(table[k]), dtype)
+    return jnp.asarray(np.asarray(table), dtype)[i]
+
+
 def _finite_box(surface: AbstractSurface, i: int, clip: float = 10.0):
     lo, hi = surface.domain(i)
     lo = tuple(max(x, -clip) for x in lo)
@@ -424,14 +434,6 @@ _SPHERE_PERM = ((0, 1, 2), (0, 2, 1))
 _SPHERE_SIGN = ((1.0, -1.0, 1.0), (-1.0, 1.0, 1.0))
 
 
-def _signed_permutation(i, dtype):
-    """`(perm (3,), sign (3,))` of sphere chart `i`, a traced index."""
-    return (
-        jnp.asarray(_SPHERE_PERM, jnp.int32)[i],
-        jnp.asarray(_SPHERE_SIGN, dtype)[i],
-    )
-
-
 def _sphere_map(i, dtype, a, b, c):
     """`x -> axes * sign * x[perm]` for `x` a sequence of 3 scalars: chart `i` of
     the sphere map `g`, scaled. A static chart indexes `x` in Python (no gather in
@@ -441,8 +443,8 @@ def _sphere_map(i, dtype, a, b, c):
         perm, sign = _SPHERE_PERM[k], _SPHERE_SIGN[k]
         scale = [s * ax for s, ax in zip(sign, (a, b, c), strict=True)]
         return lambda x: jnp.stack([scale[j] * x[perm[j]] for j in range(3)])
-    perm, sign = _signed_permutation(i, dtype)
-    scale = jnp.stack([a, b, c]) * sign
+    perm = _chart_constant(_SPHERE_PERM, i, jnp.int32)
+    scale = jnp.stack([a, b, c]) * _chart_constant(_SPHERE_SIGN, i, dtype)
     return lambda x: scale * jnp.stack(x)[perm]
 
 
@@ -489,8 +491,7 @@ def _sphere_geometry(q, i, r) -> Geometry:
     _, jac, _ = _sphere_jet(q, i, r, r, r)
     cu, su = jnp.cos(q[0]), jnp.sin(q[0])
     zero = jnp.zeros_like(cu)
-    k = _static_chart(i)
-    sign = (1.0, -1.0)[k] if k is not None else jnp.asarray((1.0, -1.0), q.dtype)[i]
+    sign = _chart_constant((1.0, -1.0), i, q.dtype)
     metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
     cu_safe = jnp.where(cu == 0, 1.0, cu)
     return Geometry(
@@ -666,19 +667,13 @@ def _wrap(a):
 _TORUS_SHIFTS = ((0.0, 0.0), (math.pi, math.pi), (math.pi / 2, math.pi / 2))
 
 
-def _torus_shift(i, dtype) -> tuple[Any, Any]:
+def _torus_shift(i, dtype) -> tuple[Array, Array]:
     """`(du, dv)` of torus chart `i`, a Python int or a traced index."""
-    if _static_chart(i) is not None:
-        return _TORUS_SHIFTS[_static_chart(i)]
-    shift = jnp.asarray(_TORUS_SHIFTS, dtype)[i]
+    shift = _chart_constant(_TORUS_SHIFTS, i, dtype)
     return shift[0], shift[1]
 
 
-def _angle_shift(i, step: float, dtype):
-    """`i * step` for a Python int or a traced chart index `i`."""
-    if _static_chart(i) is not None:
-        return _static_chart(i) * step
-    return jnp.asarray(i, dtype) * step
+_CYLINDER_SHIFTS = (0.0, math.pi)  # chart i is chart 0 shifted by i * pi in u
 
 
 class Torus(AbstractSurface):
@@ -774,12 +769,12 @@ class Cylinder(AbstractSurface):
 
     def _embed(self, q, i):
         r = self.radius.astype(q.dtype)
-        u = q[0] + _angle_shift(i, math.pi, q.dtype)
+        u = q[0] + _chart_constant(_CYLINDER_SHIFTS, i, q.dtype)
         return jnp.stack([r * jnp.cos(u), r * jnp.sin(u), q[1]])
 
     def _jet(self, q, i):
         r = self.radius.astype(q.dtype)
-        u = q[0] + _angle_shift(i, math.pi, q.dtype)
+        u = q[0] + _chart_constant(_CYLINDER_SHIFTS, i, q.dtype)
         cu, su = jnp.cos(u), jnp.sin(u)
         z = jnp.zeros_like(u)
         one = jnp.ones_like(u)
@@ -794,7 +789,10 @@ class Cylinder(AbstractSurface):
         def inv(x, i):
             return jnp.stack(
                 [
-                    _wrap(jnp.arctan2(x[1], x[0]) - _angle_shift(i, math.pi, x.dtype)),
+                    _wrap(
+                        jnp.arctan2(x[1], x[0])
+                        - _chart_constant(_CYLINDER_SHIFTS, i, x.dtype)
+                    ),
                     x[2],
                 ]
             )
