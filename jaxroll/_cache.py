@@ -3,7 +3,13 @@
 Every jaxroll entry point runs one compiled program without host callbacks (checks
 are result codes raised after the program returns, `jaxroll._results`), so every
 program can be stored in JAX's persistent cache: a later process that builds the same
-program (same structure, any values) loads it instead of compiling it again.
+program (same structure, any values) loads it instead of compiling it again. The one
+exception is a general-route lift with interior save times (`diffrax.SaveAt(ts=...)`
+checks `ts` with host callbacks).
+
+With the cache on, jaxroll also stores its programs themselves, exported, in
+`<cache>/programs/`, so that a later process skips their tracing as well
+(`jaxroll/_stored.py`).
 """
 
 import os
@@ -34,7 +40,11 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str:
     `jax_persistent_cache_min_entry_size_bytes = -1`). Idempotent: calling it again
     with the same folder changes nothing; another folder switches to it. Call it
     early (right after `import jaxroll`); it applies to every JAX program compiled
-    afterwards in this process, jaxroll's or not.
+    afterwards in this process, jaxroll's or not. jaxroll's own programs are then
+    also exported and kept in `<folder>/programs/`, and later processes call them
+    without tracing them again (only calls whose static parts are jaxroll's own
+    surfaces, curves and options, not user functions; see the README's "Start-up
+    and the compilation cache").
 
     Raises `OSError` if the folder cannot be created.
 

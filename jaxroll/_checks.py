@@ -15,6 +15,7 @@ from jaxtyping import Array
 from ._contact import Config, ContactPair, as_config
 from ._misc import safe_norm
 from ._results import RESULTS, raise_if_failed
+from ._stored import stored_program
 
 
 class PoseCheck(eqx.Module):
@@ -100,6 +101,7 @@ def pose_check(
     return raise_if_failed(check, not_increasing, "pose_check: ")
 
 
+@stored_program
 @eqx.filter_jit
 def _pose_check_program(pair, ts, g, states, charts, corners, half):
     """`pose_check` as one compiled program: the `PoseCheck` and two results

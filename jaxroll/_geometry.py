@@ -15,6 +15,7 @@ from ._custom_types import ChartIndex, Coords
 from ._forms import Geometry
 from ._misc import eps
 from ._results import RESULTS, raise_if_failed, status_result
+from ._stored import stored_program
 from ._surface import AbstractSurface, _check_chart, _check_q
 
 
@@ -76,6 +77,7 @@ def geometry(
     return raise_if_failed(geom, result, "geometry: ", check)
 
 
+@stored_program
 @eqx.filter_jit
 def _geometry_program(surface, q, chart, check: bool):
     """`geometry` as one compiled program: `(Geometry, result)` (raised after)."""

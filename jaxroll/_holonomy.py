@@ -15,6 +15,7 @@ from ._geometry import geometry_status
 from ._lift import lift, rechart
 from ._misc import as_float, det2, safe_norm
 from ._results import RESULTS, raise_if_failed, status_result
+from ._stored import stored_program
 from ._surface import AbstractSurface, _check_chart
 
 __all__ = ["HolonomyReport", "curvature_integral", "holonomy", "holonomy_report"]
@@ -68,6 +69,7 @@ def _check_loop_args(pair, p0, loop, on):
     return as_config(p0, 5), as_curve(loop, check=False)
 
 
+@stored_program
 @eqx.filter_jit
 def _holonomy_program(pair, p0, loop, on, lift_options):
     """`holonomy` as one compiled program: `(delta psi or NaN, result)`."""
@@ -156,6 +158,7 @@ def holonomy_report(
     return raise_if_failed(report, report.result, "holonomy: ", throw)
 
 
+@stored_program
 @eqx.filter_jit
 def _report_program(pair, p0, loop, on, center, lift_options):
     """`holonomy_report` as one compiled program: `(report, result of the curvature integral)`."""
@@ -231,6 +234,7 @@ _INTEGRAL_PREFIX = (
 )
 
 
+@stored_program
 @eqx.filter_jit
 def _curvature_integral(surface, loop, chart, center, nodes=24, panels=4):
     """`curvature_integral` as one compiled program: `(integral, result)`."""

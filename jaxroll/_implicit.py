@@ -50,6 +50,7 @@ from ._custom_types import Point
 from ._forms import frame_from_jacobian, jet_from_columns
 from ._misc import as_float, eps, safe_norm
 from ._results import RESULTS, raise_if_failed
+from ._stored import stored_program
 from ._surface import (
     AbstractSurface,
     _chart_constant,
@@ -231,6 +232,7 @@ class _AbstractImplicit(AbstractSurface):
         return _locate(self, _check_point(point), tol)[2]
 
 
+@stored_program
 @eqx.filter_jit
 def _locate(surface: _AbstractImplicit, point, tol):
     dtype = point.dtype

@@ -42,6 +42,7 @@ from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
 from ._results import RESULTS, raise_if_failed
 from ._rotation_lift import rotation_program, use_rotation_route
+from ._stored import stored_program
 from ._surface import AbstractSurface
 from ._types import Trajectory
 
@@ -591,6 +592,7 @@ def _as_option(x, dtype):
     return np.asarray(x, dtype)
 
 
+@stored_program
 @eqx.filter_jit
 def _lift_program(
     pair: ContactPair,
@@ -865,6 +867,7 @@ def _lift_chunked(pair, p0s, curves, ts, on, options, mesh, meter):
     return eqx.combine(out, out_static)
 
 
+@stored_program
 @eqx.filter_jit
 def _lift_many_jit(
     pair, p0s, curves, ts, on, options, mesh, n_dev, chunk, balance, B, meter

@@ -17,6 +17,7 @@ from ._custom_types import ConfigCoords
 from ._misc import eps
 from ._progress import Progress, as_meter
 from ._results import RESULTS, raise_if_failed, status_result
+from ._stored import stored_program
 
 # --------------------------------------------------------------- growth vector
 
@@ -125,6 +126,7 @@ def _growth(pair, coords, charts, depth: int, rtol):
     return frame, scales, tuple(svs), jnp.stack(ranks).astype(jnp.int32), status
 
 
+@stored_program
 @eqx.filter_jit
 def _growth_program(pair, coords, charts, depth: int, rtol):
     """`growth_vector`'s one compiled program: the frame, its singular values and
@@ -269,6 +271,7 @@ def _regularity(pair: ContactPair, cfg: Config) -> Array:
 _CHUNK = 256
 
 
+@stored_program
 @eqx.filter_jit
 def _growth_chunk(pairs, coords, charts, depth: int, rtol: float):
     def one(pair, c, ch):

@@ -22,6 +22,7 @@ from ._rank import (
     static_charts,
 )
 from ._results import RESULTS, result_message, status_result
+from ._stored import stored_program
 
 # ------------------------------------------------------------------ reachability
 
@@ -179,6 +180,7 @@ def reachability(
     )
 
 
+@stored_program
 @eqx.filter_jit
 def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
     # `charts0`: a tuple of ints (static: the brackets dispatch to those charts
@@ -208,6 +210,11 @@ def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
             stepsize_controller=dfx.ConstantStepSize(),
             max_steps=ode_steps,
             adjoint=dfx.ForwardMode(),
+            # Fixed steps, exactly `ode_steps` of them, so the solve cannot run out
+            # of steps; without `throw` the program holds no host callback and can be
+            # stored (jaxroll/_stored.py). A non-finite flow gives a non-finite
+            # residual, which never becomes the best leaf.
+            throw=False,
         )
         return sol.ys[-1]
 

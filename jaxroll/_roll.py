@@ -45,6 +45,7 @@ from ._lift import (
 from ._misc import as_float, q_psi, safe_norm
 from ._progress import as_meter
 from ._results import RESULTS, raise_if_failed
+from ._stored import stored_program
 from ._types import Trajectory
 
 __all__ = ["CubicSpline", "PiecewiseConstant", "roll", "roll_many"]
@@ -364,6 +365,7 @@ def _state_norm(y) -> Array:
 # ---------------------------------------------------------------- the program
 
 
+@stored_program
 @eqx.filter_jit
 def _roll_program(pair, p0, omega, v, ts, t1, options):
     """One roll, compiled: start checks, the diffrax solve, saved rows, result."""
@@ -662,6 +664,7 @@ def roll(
     return raise_if_failed(traj, traj.result, "roll: ", throw)
 
 
+@stored_program
 @eqx.filter_jit
 def _roll_many_program(pair, p0s, omega, v, ts, t1, options, chunk):
     """`lax.map` over chunks of `vmap(roll)` (memory bounded by one chunk)."""
@@ -837,6 +840,7 @@ def _wrap(a):
     return jnp.pi - jnp.mod(jnp.pi - a, 2 * jnp.pi)
 
 
+@stored_program
 @eqx.filter_jit
 def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
     """The lift of a plane curve `u2(t)` for `jr.Disk` on the plane (`jr.lift`'s

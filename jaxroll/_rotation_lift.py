@@ -47,6 +47,7 @@ from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import safe_norm, wrap_angle
 from ._results import RESULTS
+from ._stored import stored_program
 from ._types import Trajectory
 
 __all__ = ["rotation_program", "rotation_route_reason", "use_rotation_route"]
@@ -272,6 +273,7 @@ def _all_finite(tree) -> Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+@stored_program
 @eqx.filter_jit
 def rotation_program(
     pair: ContactPair,

@@ -183,23 +183,37 @@ def test_pose_check_and_contact_checks_raise_after_the_program(warm_lift):
 
 _CHILD = textwrap.dedent(
     """
-    import json, sys
+    import json, logging, sys
     import jax
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import jaxroll as jr
 
-    hits = []
+    hits, traced = [], []
     jax.monitoring.register_event_listener(
         lambda event, **kw: hits.append(event)
         if event == "/jax/compilation_cache/cache_hits" else None
     )
+
+    class Traced(logging.Handler):
+        def emit(self, record):
+            m = record.getMessage()
+            if m.startswith("Finished tracing"):
+                traced.append(m.split()[2])
+
+    jax.config.update("jax_log_compiles", True)
+    log = logging.getLogger("jax")
+    log.addHandler(Traced())
+    log.setLevel(logging.DEBUG)
+    log.propagate = False
     folder = jr.enable_compilation_cache(sys.argv[1])
     assert jr.enable_compilation_cache(sys.argv[1]) == folder  # idempotent
     pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
     v = jnp.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.2]])
     traj = jr.lift(pair, jnp.zeros(5), jr.curves.Polyline(v), n_save=2)
-    print(json.dumps({"hits": len(hits), "final": traj.final_state.tolist()}))
+    print(json.dumps(
+        {"hits": len(hits), "traced": traced, "final": traj.final_state.tolist()}
+    ))
     """
 )
 
@@ -219,5 +233,11 @@ def test_persistent_cache_is_used_by_a_fresh_process(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     assert any(cache.iterdir())  # entries were written
-    assert runs[0]["hits"] == 0 and runs[1]["hits"] >= 1
+    assert runs[1]["hits"] > runs[0]["hits"]
+    # The lift's program was traced (and exported: `jaxroll/_stored.py`) by the first
+    # process only; the second read it back from `programs/` and found its XLA
+    # compile in the cache.
+    assert "flat" in runs[0]["traced"]
+    assert not {"flat", "_lift_program"} & set(runs[1]["traced"]), runs[1]["traced"]
+    assert any((cache / "programs").glob("*.bin"))
     np.testing.assert_array_equal(runs[0]["final"], runs[1]["final"])

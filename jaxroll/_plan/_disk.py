@@ -39,6 +39,7 @@ from .._contact import ContactPair
 from .._curves import Polyline
 from .._results import RESULTS
 from .._roll import PiecewiseConstant, roll
+from .._stored import stored_program
 from .._types import Plan, Segment
 from ._plan import AbstractPlanner, _finish, _validate
 from ._region import check_region
@@ -138,6 +139,7 @@ def _region_ok(pair, region2, points):
     return jnp.all(m > 0)
 
 
+@stored_program
 @eqx.filter_jit
 def _disk_plan_program(planner, pair, p0, pf, region2=None):
     rtol, atol, tol, n_save, max_steps = planner._options(p0.coords.dtype)

@@ -38,6 +38,7 @@ from .._misc import safe_norm
 from .._progress import Progress, as_meter
 from .._reach import reachability
 from .._results import RESULTS, result_message, status_result
+from .._stored import stored_program
 from .._types import (
     Plan,
     Segment,
@@ -172,6 +173,7 @@ def _searched_plan(
         return _polyline_plan(pair, p0, pf, v, layout, options)
 
 
+@stored_program
 @eqx.filter_jit
 def _polyline_plan(pair, p0, pf, vertices, layout, options) -> Plan:
     """`_lifted_plan` compiled; `layout` and `options` are static."""
@@ -365,11 +367,13 @@ def _ball_plan_one(planner, pair, p0, pf, meter) -> Plan:
     )
 
 
+@stored_program
 @eqx.filter_jit
 def _ball_plan(planner, pair, p0, pf, meter) -> Plan:
     return _ball_plan_one(planner, pair, p0, pf, meter)
 
 
+@stored_program
 @eqx.filter_jit
 def _ball_plan_many(planner, pair, p0s, pfs, meter) -> Plan:
     # The meter goes to the one vmapped lift, which reports its slowest element.
@@ -510,6 +514,7 @@ class ShootingPlanner(AbstractPlanner):
         )
 
 
+@stored_program
 @eqx.filter_jit
 def _still(pair, p0, pf):
     """The trajectory of an unreachable plan (rolling nowhere) and its error."""

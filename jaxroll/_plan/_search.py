@@ -22,6 +22,7 @@ from .._curves import Polyline
 from .._lift import lift
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
+from .._stored import stored_program
 from .._surface import Plane, Sphere
 from ._ball_plan import ball_plan_polylines
 
@@ -83,6 +84,7 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     return v, safe_norm(residual(sol.value, None))
 
 
+@stored_program
 @eqx.filter_jit
 def refine_batch(
     pair: ContactPair,
@@ -153,6 +155,7 @@ def search_rounds(
     return best_v, best_r
 
 
+@stored_program
 @eqx.filter_jit
 def equivalent_ball_candidates(pair, p0, pf, radii):
     """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
@@ -184,6 +187,7 @@ def equivalent_ball_candidates(pair, p0, pf, radii):
     return jax.vmap(candidate)(radii)
 
 
+@stored_program
 @eqx.filter_jit
 def middle_radius(pair, p0, pf):
     """`2 / (|H(p0)| + |H(pf)|)`, H obj1's mean curvature at the two contact points:

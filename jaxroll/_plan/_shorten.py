@@ -36,6 +36,7 @@ from .._curves import Polyline
 from .._lift import lift
 from .._misc import rotation_residual
 from .._results import RESULTS, raise_if_failed
+from .._stored import stored_program
 from .._types import Plan, Segment, segment_lengths
 from . import _ball as B
 from ._plan import _lifted_plan, _tols
@@ -226,6 +227,7 @@ def _inside(problem: _Problem, traj):
     return ok
 
 
+@stored_program
 @eqx.filter_jit
 def _already_inside(pair, plan, region1, region2, batched: bool):
     """() bool (B,) for a batch): the plan converged and every sample of its
@@ -245,6 +247,7 @@ def _select(flag, a, b):
     )
 
 
+@stored_program
 @eqx.filter_jit
 def _shorten_one(pair, plan, region1, region2, settings):
     (steps, lr, mu0, mu1, delta, lm_steps, shorten_length, options) = settings

@@ -1,0 +1,393 @@
+"""Stored programs: jaxroll's heavy programs kept on disk as exported StableHLO, so a
+fresh process skips their tracing.
+
+JAX's persistent compilation cache (`jr.enable_compilation_cache`) stores XLA's
+output, but a fresh process still traces and lowers every program before it can look
+the compiled one up: for the planners' search refinements that is most of a warm
+first call (about 7 s of tracing per refinement program on a 2-core CPU). With the
+cache on, a program wrapped here is exported once (`jax.export`), serialized next to
+the compilation cache (`<cache>/programs/`) and, in later processes, deserialized and
+called instead of being traced again; its XLA compile is then found in the
+compilation cache as before.
+
+A call is stored only when it is safe to recall it in another process:
+
+- the cache is on (`jr.enable_compilation_cache`);
+- no argument is a tracer (a call inside the user's `jit`, `vmap` or `grad` runs the
+  program as written, differentiable and batchable);
+- every static part of the arguments (the pytree structure, its auxiliary data, the
+  non-array leaves) is made of plain values: numbers, strings, tuples, and classes of
+  jaxroll, JAX, NumPy and the JAX libraries jaxroll depends on. A user function or a
+  user class in the arguments (an `Atlas` of user charts, an `ImplicitSurface` of a
+  user function) could change between processes under the same name, so such calls
+  are never stored;
+- the program exports: one with a host callback (an `eqx.error_if` on a traced value)
+  cannot be, and runs as written from then on.
+
+The key of a stored program hashes the program's name, jaxroll's source files, the
+versions of jax, jaxlib and the libraries, the JAX options that change programs
+(`jax_enable_x64`, rank promotion, the backend), the static parts above and every
+array argument's shape, dtype and weak type. Anything that cannot be stored or read
+back falls back to the program as written: a stored program can make a call faster,
+never different.
+"""
+
+import dataclasses
+import enum
+import functools
+import hashlib
+import importlib.metadata
+import logging
+import os
+import pickle
+import re
+import tempfile
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import numpy as np
+
+__all__ = ["stored_program"]
+
+_SUBDIR = "programs"
+_FORMAT = 1
+# Modules whose classes and values are the same in every process with the same
+# versions installed (the versions and jaxroll's source are part of the key).
+_SAFE_MODULES = (
+    "jaxroll",
+    "jax",
+    "jaxlib",
+    "numpy",
+    "equinox",
+    "diffrax",
+    "optimistix",
+    "lineax",
+    "optax",
+    "builtins",
+)
+_LIBRARIES = (
+    "jax",
+    "jaxlib",
+    "numpy",
+    "equinox",
+    "diffrax",
+    "optimistix",
+    "lineax",
+    "flatbuffers",
+)
+
+
+class _Unsafe(Exception):
+    """A static part that another process could not be trusted to rebuild."""
+
+
+class _NotExportable(Exception):
+    """A program that can never be stored (a host callback in it)."""
+
+
+class _Slot:
+    """Placeholder for the i-th array output in a pickled output structure."""
+
+    __slots__ = ("i",)
+
+    def __init__(self, i: int):
+        self.i = i
+
+    def __reduce__(self):
+        return (_Slot, (self.i,))
+
+
+def _store_dir() -> Path | None:
+    folder = jax.config.jax_compilation_cache_dir
+    if not folder:
+        return None
+    return Path(folder) / _SUBDIR
+
+
+@functools.cache
+def _environment_digest() -> str:
+    """jaxroll's source files and the libraries' versions."""
+    h = hashlib.sha256(f"format {_FORMAT}".encode())
+    for lib in _LIBRARIES:
+        try:
+            h.update(f"{lib}={importlib.metadata.version(lib)};".encode())
+        except importlib.metadata.PackageNotFoundError:
+            h.update(f"{lib}=?;".encode())
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _safe_module(obj) -> bool:
+    module = getattr(obj, "__module__", None) or ""
+    return module.split(".")[0] in _SAFE_MODULES
+
+
+def _canon(x) -> str:
+    """A text that names `x` the same way in every process, or `_Unsafe`."""
+    if x is None or isinstance(x, (bool, int, str, bytes)):
+        return repr(x)
+    if isinstance(x, (float, complex)):
+        return f"{type(x).__name__}({x!r})"
+    if isinstance(x, enum.Enum):
+        if not _safe_module(type(x)):
+            raise _Unsafe(x)
+        return f"{type(x).__module__}.{type(x).__qualname__}.{x.name}"
+    if isinstance(x, (tuple, list)):
+        inner = ",".join(_canon(y) for y in x)
+        return f"{type(x).__name__}({inner})"
+    if isinstance(x, frozenset):
+        return "frozenset(" + ",".join(sorted(_canon(y) for y in x)) + ")"
+    if isinstance(x, dict):
+        items = sorted((_canon(k), _canon(v)) for k, v in x.items())
+        return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
+    if isinstance(x, np.dtype):
+        return f"dtype({x.str})"
+    if isinstance(x, type):
+        if not _safe_module(x) or "<locals>" in x.__qualname__:
+            raise _Unsafe(x)
+        return f"type({x.__module__}.{x.__qualname__})"
+    if isinstance(x, np.ndarray | np.generic):
+        # A NumPy array held as static data (e.g. a tuple of constants).
+        arr = np.asarray(x)
+        return f"ndarray({arr.dtype.str},{arr.shape},{arr.tobytes().hex()})"
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        # Static Modules (e.g. planner options) and dataclasses of plain fields.
+        cls = type(x)
+        if not _safe_module(cls) or "<locals>" in cls.__qualname__:
+            raise _Unsafe(x)
+        fields = ",".join(
+            f"{f.name}={_canon(getattr(x, f.name, None))}"
+            for f in dataclasses.fields(x)
+        )
+        return f"{cls.__module__}.{cls.__qualname__}({fields})"
+    if type(x).__name__ == "_Missing" or repr(x) == "Missing":
+        # equinox's sentinel for a field without a value, in Modules' aux data
+        if _safe_module(type(x)):
+            return "Missing"
+    raise _Unsafe(x)
+
+
+def _canon_treedef(treedef) -> str:
+    data = treedef.node_data()
+    if data is None:
+        return "*"
+    node_type, aux = data
+    children = ",".join(_canon_treedef(c) for c in treedef.children())
+    return f"{_canon(node_type)}[{_canon(aux)}]({children})"
+
+
+def _is_array(x) -> bool:
+    return isinstance(x, jax.Array | np.ndarray | np.generic)
+
+
+class _Recall(eqx.Module):
+    """One stored program ready to call: the deserialized export, compiled on first
+    use, and the output structure."""
+
+    call: Callable = eqx.field(static=True)
+    out_structure: Any = eqx.field(static=True)
+
+    def __call__(self, arrays):
+        outs = self.call(*arrays)
+        return jax.tree.map(
+            lambda s: outs[s.i] if isinstance(s, _Slot) else s,
+            self.out_structure,
+            is_leaf=lambda s: isinstance(s, _Slot),
+        )
+
+
+_MEMORY: dict[tuple, _Recall | None] = {}
+_LOCK = threading.RLock()
+
+
+def _write(path: Path, payload: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _recall_from(payload: bytes) -> _Recall:
+    record = pickle.loads(payload)
+    if record.get("format") != _FORMAT:
+        raise ValueError("stored program of another format")
+    exported = jax.export.deserialize(bytearray(record["exported"]))
+    return _Recall(jax.jit(exported.call), record["out_structure"])
+
+
+def _export(fn, treedef, statics, arrays):
+    """Trace and export `fn` at these arguments: returns the serialized export and the
+    output structure (arrays replaced by `_Slot`s)."""
+    is_array_leaf = [s is _ARRAY for s in statics]
+    holder = {}
+
+    def flat(*arrs):
+        it = iter(arrs)
+        leaves = [
+            next(it) if a else s for a, s in zip(is_array_leaf, statics, strict=True)
+        ]
+        args, kwargs = jax.tree.unflatten(treedef, leaves)
+        out = fn(*args, **kwargs)
+        out_leaves, out_def = jax.tree.flatten(out)
+        out_arrays = []
+        structure_leaves = []
+        for leaf in out_leaves:
+            if _is_array(leaf):
+                structure_leaves.append(_Slot(len(out_arrays)))
+                out_arrays.append(leaf)
+            else:
+                structure_leaves.append(leaf)
+        holder["structure"] = jax.tree.unflatten(out_def, structure_leaves)
+        return tuple(out_arrays)
+
+    specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=_weak(a)) for a in arrays]
+    jitted = jax.jit(flat)
+    # A stored program is only recalled by the same jaxlib (its version is in the
+    # key), so custom calls without cross-version guarantees (LAPACK's QR, for
+    # example) are safe here: allow those that export names, and try again.
+    allowed: set[str] = set()
+    for _ in range(8):
+        checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in allowed]
+        try:
+            exported = jax.export.export(jitted, disabled_checks=checks)(*specs)
+            return exported.serialize(), holder["structure"]
+        except NotImplementedError as e:
+            if "callback" in str(e):
+                # a host callback (e.g. an `eqx.error_if` on a traced value) points
+                # into this process: never stored
+                raise _NotExportable(f"host callback: {e}") from None
+            raise
+        except ValueError as e:
+            targets = set(_CUSTOM_CALL.findall(str(e))) - allowed
+            if "custom calls" not in str(e) or not targets:
+                raise
+            if any("callback" in t for t in targets):
+                # a host callback (e.g. an `eqx.error_if` on a traced value) points
+                # into this process: never stored
+                raise _NotExportable(f"host callback ({sorted(targets)})") from None
+            allowed |= targets
+    raise _NotExportable("too many custom call targets")
+
+
+_CUSTOM_CALL = re.compile(r"custom_call @([\w.$-]+)")
+
+
+_ARRAY = object()
+_LOG = logging.getLogger("jaxroll.stored")
+
+
+def _weak(a) -> bool:
+    return bool(getattr(a, "weak_type", False))
+
+
+def _load_or_export(name, fn, path: Path, treedef, statics, arrays):
+    """The `_Recall` of one call: read from `path`, else exported now and written
+    there; None where the program cannot be stored (then `path.none` records it, so
+    that later processes do not try to export it again)."""
+    marker = path.with_suffix(".none")
+    if marker.exists():
+        return None
+    if path.exists():
+        try:
+            return _recall_from(path.read_bytes())
+        except Exception as e:  # a file of another version, or damaged
+            _LOG.debug("%s: cannot read %s: %r", name, path, e)
+    try:
+        exported, structure = _export(fn, treedef, statics, arrays)
+        payload = pickle.dumps(
+            {
+                "format": _FORMAT,
+                "program": name,
+                "exported": bytes(exported),
+                "out_structure": structure,
+            }
+        )
+        recall = _recall_from(payload)
+    except _NotExportable as e:
+        _LOG.debug("%s: not stored: %s", name, e)
+        try:
+            _write(marker, f"{name}: {e}".encode())
+        except OSError:
+            pass
+        return None
+    except Exception as e:
+        # e.g. a trace-time error for bad input: running as written raises it again
+        _LOG.debug("%s: not stored: %r", name, e)
+        return None
+    try:
+        _write(path, payload)
+    except OSError as e:
+        _LOG.debug("%s: cannot write %s: %r", name, path, e)
+    return recall
+
+
+def stored_program(fn: Callable) -> Callable:
+    """Wrap an `eqx.filter_jit`-ed jaxroll program so that, with the compilation cache
+    on, it is exported and stored on its first call and recalled without tracing in
+    later processes (see the module docstring for when a call is stored). The wrapper
+    returns what `fn` returns, computed by the same XLA program."""
+    name = f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}"
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        folder = _store_dir()
+        if folder is None or jax.config.jax_disable_jit:
+            return fn(*args, **kwargs)
+        leaves, treedef = jax.tree.flatten((args, kwargs))
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return fn(*args, **kwargs)
+        arrays = [x for x in leaves if _is_array(x)]
+        statics = [_ARRAY if _is_array(x) else x for x in leaves]
+        try:
+            static_text = (
+                _canon_treedef(treedef)
+                + "|"
+                + _canon([None if s is _ARRAY else s for s in statics])
+            )
+        except _Unsafe as e:
+            _LOG.debug("%s: not stored, static part %r", name, e.args[0])
+            return fn(*args, **kwargs)
+        avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
+        config = (
+            bool(jax.config.jax_enable_x64),
+            str(jax.config.jax_numpy_rank_promotion),
+            jax.default_backend(),
+        )
+        mem_key = (name, static_text, avals, config, str(folder))
+        with _LOCK:
+            if mem_key not in _MEMORY:
+                digest = hashlib.sha256(
+                    repr(
+                        (name, static_text, avals, config, _environment_digest())
+                    ).encode()
+                ).hexdigest()
+                _MEMORY[mem_key] = _load_or_export(
+                    name, fn, folder / f"{digest}.bin", treedef, statics, arrays
+                )
+            recall = _MEMORY[mem_key]
+        if recall is None:  # cannot be stored: run as written
+            return fn(*args, **kwargs)
+        return recall([jax.numpy.asarray(a) for a in arrays])
+
+    # As `eqx.filter_jit`'s wrapper: `__wrapped__` is the function as written (to
+    # inline it in another program), `lower` lowers the program as written.
+    wrapper.__wrapped__ = getattr(fn, "__wrapped__", fn)
+    if hasattr(fn, "lower"):
+        wrapper.lower = fn.lower
+    wrapper.program = fn
+    return wrapper

@@ -1,0 +1,185 @@
+"""Stored programs (`jaxroll/_stored.py`): with the compilation cache on, jaxroll's
+programs are exported once and recalled, in this process and later ones, without
+tracing them again. A recalled program must return what the program as written
+returns; calls that cannot be recalled safely (user functions in the arguments,
+tracers, host callbacks) must run as written and store nothing."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.experimental.compilation_cache import compilation_cache as cc
+
+import jaxroll as jr
+from jaxroll import _stored
+
+BALL_PLANE = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+ELLIPSOID_PLANE = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+SQUARE = np.array([[0.0, 0.0], [0.4, 0.0], [0.4, 0.4], [0.0, 0.4]])
+
+
+@pytest.fixture
+def store(tmp_path):
+    """The compilation cache (and so the program store) on in a fresh folder for one
+    test; the process's previous settings restored afterwards."""
+    names = (
+        "jax_compilation_cache_dir",
+        "jax_persistent_cache_min_compile_time_secs",
+        "jax_persistent_cache_min_entry_size_bytes",
+    )
+    old = {n: getattr(jax.config, n) for n in names}
+    _stored._MEMORY.clear()
+    jr.enable_compilation_cache(tmp_path / "cache")
+    yield tmp_path / "cache" / "programs"
+    _stored._MEMORY.clear()
+    for n, v in old.items():
+        jax.config.update(n, v)
+    cc.reset_cache()
+
+
+class _CountExports:
+    def __init__(self, monkeypatch):
+        self.n = 0
+        real = _stored._export
+
+        def counted(*a, **k):
+            self.n += 1
+            return real(*a, **k)
+
+        monkeypatch.setattr(_stored, "_export", counted)
+
+
+def _files(folder, suffix):
+    return sorted(folder.glob(f"*{suffix}")) if folder.exists() else []
+
+
+def _assert_same(a, b):
+    la, ta = jax.tree.flatten(a)
+    lb, tb = jax.tree.flatten(b)
+    assert ta == tb
+    for x, y in zip(la, lb, strict=True):
+        if isinstance(x, jax.Array | np.ndarray):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=0)
+        else:
+            assert x == y
+
+
+# A small program of the same kind as jaxroll's: array and static arguments, an
+# output with arrays and non-array leaves.
+@_stored.stored_program
+@eqx.filter_jit
+def _toy(x, scale: float, label: str):
+    return {"y": jnp.sin(x) * scale, "label": label, "none": None, "n": x.shape[0]}
+
+
+def test_toy_program_is_stored_once_per_structure(store, monkeypatch):
+    exports = _CountExports(monkeypatch)
+    x3, x4 = jnp.linspace(0.0, 1.0, 3), jnp.linspace(0.0, 1.0, 4)
+    expected = _toy.program(x3, 2.0, "a")
+    _assert_same(_toy(x3, 2.0, "a"), expected)
+    assert exports.n == 1 and len(_files(store, ".bin")) == 1
+    _toy(x3 + 1.0, 2.0, "a")  # new values: the same program
+    assert exports.n == 1
+    _toy(x4, 2.0, "a")  # new shape
+    _toy(x3, 3.0, "a")  # new static value
+    _toy(x3, 2.0, "b")
+    assert exports.n == 4 and len(_files(store, ".bin")) == 4
+    # A later process: nothing in memory, every program read back from its file.
+    _stored._MEMORY.clear()
+    out = _toy(x3 + 1.0, 2.0, "a")
+    assert exports.n == 4
+    _assert_same(out, _toy.program(x3 + 1.0, 2.0, "a"))
+    assert out["label"] == "a" and out["none"] is None and out["n"] == 3
+
+
+def test_no_store_without_the_cache(tmp_path):
+    assert not jax.config.jax_compilation_cache_dir
+    _toy(jnp.ones(3), 2.0, "a")
+    assert not (tmp_path / "programs").exists()
+    assert not any(_stored._MEMORY)
+
+
+def test_static_parts_must_be_plain():
+    # Values that name the same thing in every process...
+    assert _stored._canon(1.0) != _stored._canon(1)
+    assert _stored._canon((1, "a", None)) == _stored._canon((1, "a", None))
+    assert "Sphere" in _stored._canon(jr.Sphere)
+    # ...and what another process could not rebuild under the same name.
+    for unsafe in (lambda t: t, np.sin.__call__, type("Local", (), {}), object()):
+        with pytest.raises(_stored._Unsafe):
+            _stored._canon(unsafe)
+
+
+def test_recalled_lifts_and_checks_match_the_programs(store, monkeypatch):
+    p0 = jr.Config(jnp.zeros(5))
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+    calls = {
+        # closed-form rotation route
+        "ball lift": lambda: jr.lift(BALL_PLANE, p0, curve),
+        # the general ODE route, end-only saves (as lift_many and the searches)
+        "ellipsoid lift": lambda: jr.lift(ELLIPSOID_PLANE, p0, curve, n_save=2),
+        "growth vector": lambda: jr.growth_vector(ELLIPSOID_PLANE, p0),
+    }
+    expected = {}
+    for name, call in calls.items():
+        jax.config.update("jax_compilation_cache_dir", None)
+        expected[name] = call()
+        jax.config.update("jax_compilation_cache_dir", str(store.parent))
+    exports = _CountExports(monkeypatch)
+    for name, call in calls.items():
+        _assert_same(call(), expected[name])
+    stored = len(_files(store, ".bin"))
+    assert exports.n == len(calls) and stored == len(calls)
+    _stored._MEMORY.clear()
+    for name, call in calls.items():
+        _assert_same(call(), expected[name])
+    assert exports.n == len(calls)  # read back, not exported again
+
+
+def test_host_callback_programs_run_as_written(store, monkeypatch):
+    # Interior save times go through `diffrax.SaveAt(ts=...)`, whose checks of `ts`
+    # are host callbacks: such a program cannot be stored, and says so once.
+    p0 = jr.Config(jnp.zeros(5))
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+    traj = jr.lift(ELLIPSOID_PLANE, p0, curve, n_save=5)
+    (marker,) = _files(store, ".none")
+    assert "callback" in marker.read_text()
+    assert not _files(store, ".bin")
+    exports = _CountExports(monkeypatch)
+    _stored._MEMORY.clear()
+    again = jr.lift(ELLIPSOID_PLANE, p0, curve, n_save=5)
+    assert exports.n == 0
+    _assert_same(again.states, traj.states)
+
+
+def test_user_functions_and_tracers_are_not_stored(store):
+    p0 = jr.Config(jnp.zeros(5))
+    user = jr.curves.UserCurve(lambda t: jnp.stack([0.3 * t, 0.2 * jnp.sin(3 * t)]))
+    traj = jr.lift(ELLIPSOID_PLANE, p0, user, n_save=2)
+    assert not _files(store, ".bin") and not _files(store, ".none")
+    assert jnp.all(jnp.isfinite(traj.final_state))
+
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+
+    @jax.jit
+    def end(scale):
+        c = jr.curves.Polyline(jnp.asarray(SQUARE) * scale)
+        return jr.lift(BALL_PLANE, p0, c, n_save=2).final_state
+
+    got = end(1.0)
+    assert not _files(store, ".bin")  # traced inside the user's jit
+    want = jr.lift(BALL_PLANE, p0, curve, n_save=2).final_state
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+
+
+def test_damaged_file_is_replaced(store):
+    x = jnp.linspace(0.0, 1.0, 3)
+    _toy(x, 2.0, "a")
+    (path,) = _files(store, ".bin")
+    path.write_bytes(b"not a stored program")
+    _stored._MEMORY.clear()
+    _assert_same(_toy(x, 2.0, "a"), _toy.program(x, 2.0, "a"))
+    # exported again and rewritten
+    _stored._MEMORY.clear()
+    assert _stored.pickle.loads(path.read_bytes())["program"].endswith("_toy")
