@@ -3,9 +3,9 @@
 Every jaxroll entry point runs one compiled program without host callbacks (checks
 are result codes raised after the program returns, `jaxroll._results`), so every
 program can be stored in JAX's persistent cache: a later process that builds the same
-program (same structure, any values) loads it instead of compiling it again. The one
-exception is a general-route lift with interior save times (`diffrax.SaveAt(ts=...)`
-checks `ts` with host callbacks).
+program (same structure, any values) loads it instead of compiling it again. Interior
+save times are written by the solver (`jaxroll/_saving.py`), not by
+`diffrax.SaveAt(ts=...)`, whose checks of `ts` would be host callbacks.
 
 With the cache on, jaxroll also stores its programs themselves, exported, in
 `<cache>/programs/`, so that a later process skips their tracing as well

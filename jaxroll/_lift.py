@@ -42,6 +42,12 @@ from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._progress import as_meter, is_silent
 from ._results import RESULTS, raise_if_failed
 from ._rotation_lift import rotation_program, use_rotation_route
+from ._saving import (
+    SaveTimes,
+    loop_kind,
+    save_times_valid,
+    saved_rows,
+)
 from ._stored import stored_program
 from ._surface import AbstractSurface
 from ._types import Trajectory
@@ -683,8 +689,14 @@ def _lift_program(
         controller = diffrax.ClipStepSizeController(
             controller, jump_ts=jnp.asarray(jump_ts, dtype)
         )
+    own_saves = ends is None and loop_kind(adjoint) is not None
     if ends is not None:
         saveat = diffrax.SaveAt(t0=True, t1=True)
+    elif own_saves:
+        # Interior rows saved by the solver itself, not by `SaveAt(ts=...)`, whose
+        # checks of `ts` would be host callbacks in this program (`_saving.py`).
+        wrapped = SaveTimes(wrapped, ts, kind=loop_kind(adjoint))
+        saveat = diffrax.SaveAt(t1=True, solver_state=True)
     else:
         saveat = diffrax.SaveAt(ts=ts, t1=True)
     sol = diffrax.diffeqsolve(
@@ -704,7 +716,13 @@ def _lift_program(
         progress_meter=progress_meter,
         throw=False,
     )
-    ys = jnp.stack(sol.ys, axis=-1)
+    ys = sol.ys
+    if own_saves:
+        ys = tuple(
+            jnp.concatenate([r, f.astype(r.dtype)])
+            for r, f in zip(saved_rows(sol, _pack(y0)), ys, strict=True)
+        )
+    ys = jnp.stack(ys, axis=-1)
     if ends is not None:
         rows = np.asarray(list(ends) + [1], np.int64)
         ys = ys[rows]
@@ -741,6 +759,7 @@ def _lift_program(
         (start_status == 2) | outside0 | outside_p0, RESULTS.outside_domain, res
     )
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~save_times_valid(ts, 1.0), RESULTS.save_times_invalid, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
 
     nan = lambda x: jnp.where(finite, x, jnp.nan)

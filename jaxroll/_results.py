@@ -107,6 +107,11 @@ with warnings.catch_warnings():
             "is not upright on the plane). Pass a pose made by pair.pose, or check "
             "its rotation and offset."
         )
+        save_times_invalid = (
+            "The save times `ts` must be increasing and lie in [0, 1] (in [0, t1] for "
+            "jr.roll), with no NaN. Pass increasing save times in that span, or "
+            "`n_save=` for equally spaced ones."
+        )
         ts_not_increasing = (
             "The save times `ts` of the trajectory must be strictly increasing (the "
             "pose check's finite differences divide by their spacing). Lift with "

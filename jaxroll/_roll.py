@@ -45,6 +45,12 @@ from ._lift import (
 from ._misc import as_float, q_psi, safe_norm
 from ._progress import as_meter
 from ._results import RESULTS, raise_if_failed
+from ._saving import (
+    SaveTimes,
+    loop_kind,
+    save_times_valid,
+    saved_rows,
+)
 from ._stored import stored_program
 from ._types import Trajectory
 
@@ -424,13 +430,19 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     if dt0 is None and adaptive:
         dt0 = t1 / 64
+    stepper = _ChartSwitching(inner)
+    own_saves = ends is None and loop_kind(adjoint) is not None
     if ends is not None:
         saveat = diffrax.SaveAt(t0=True, t1=True)
+    elif own_saves:
+        # Interior rows saved by the solver itself (no host callback: `_saving.py`).
+        stepper = SaveTimes(stepper, ts, kind=loop_kind(adjoint))
+        saveat = diffrax.SaveAt(t1=True, solver_state=True)
     else:
         saveat = diffrax.SaveAt(ts=ts, t1=True)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(problem.vector_field),
-        _ChartSwitching(inner),
+        stepper,
         t0=0.0,
         t1=t1,
         dt0=dt0,
@@ -443,7 +455,13 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         progress_meter=meter,
         throw=False,
     )
-    ys = jnp.stack(sol.ys, axis=-1)
+    ys = sol.ys
+    if own_saves:
+        ys = tuple(
+            jnp.concatenate([r, f.astype(r.dtype)])
+            for r, f in zip(saved_rows(sol, _pack(y0)), ys, strict=True)
+        )
+    ys = jnp.stack(ys, axis=-1)
     if ends is not None:
         ys = ys[np.asarray(ends + (1,))]
     ts_all = jnp.concatenate([ts, jnp.full((1,), t1, dtype)])
@@ -468,6 +486,7 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
     res = RESULTS.where(
         (start_status == 2) | outside0 | outside_p0, RESULTS.outside_domain, res
     )
+    res = RESULTS.where(~save_times_valid(ts, t1), RESULTS.save_times_invalid, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
 
     nan = lambda x: jnp.where(finite, x, jnp.nan)
@@ -887,12 +906,13 @@ def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
         )
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(speed),
-        diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5(),
+        # the rows saved by the solver itself: no host callback (`_saving.py`)
+        SaveTimes(diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5(), ts),
         t0=0.0,
         t1=1.0,
         dt0=1.0 / 64,
         y0=jnp.zeros((), dtype),
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        saveat=diffrax.SaveAt(t1=True, solver_state=True),
         stepsize_controller=controller,
         max_steps=max_steps,
         throw=False,
@@ -909,7 +929,7 @@ def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
         return psi, psi
 
     _, psi = jax.lax.scan(unwrap, psi0, (raw, moving))
-    s = sol.ys
+    s = jnp.concatenate([saved_rows(sol, jnp.zeros((), dtype)), sol.ys.astype(dtype)])
     u1 = u1_0 + sigma * s / r
     states = jnp.concatenate([u1[:, None], x, psi[:, None]], axis=1)
     vv = jnp.where(moving, v, 1.0)
@@ -922,6 +942,7 @@ def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
     res = RESULTS.promote(sol.result)
     res = RESULTS.where(res == RESULTS.max_steps_reached, RESULTS.max_steps, res)
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~save_times_valid(ts, 1.0), RESULTS.save_times_invalid, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
     nan = lambda a: jnp.where(finite, a, jnp.nan)
     charts = jnp.zeros((ts_all.shape[0], 2), jnp.int32)

@@ -47,6 +47,12 @@ from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import safe_norm, wrap_angle
 from ._results import RESULTS
+from ._saving import (
+    SaveTimes,
+    loop_kind,
+    save_times_valid,
+    saved_rows,
+)
 from ._stored import stored_program
 from ._types import Trajectory
 
@@ -378,13 +384,20 @@ def rotation_program(
             controller = diffrax.ClipStepSizeController(
                 controller, jump_ts=jnp.asarray(jump_ts, dtype)
             )
+        stepper = solver
+        own_saves = ends is None and loop_kind(adjoint) is not None
         if ends is not None:
             saveat = diffrax.SaveAt(t0=True, t1=True)
+        elif own_saves:
+            # Rows saved by the solver itself: `SaveAt(ts=...)`'s checks of the
+            # (traced) row times would be host callbacks (`_saving.py`).
+            stepper = SaveTimes(solver, t_sorted, kind=loop_kind(adjoint))
+            saveat = diffrax.SaveAt(t1=True, solver_state=True)
         else:
             saveat = diffrax.SaveAt(ts=t_sorted)
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(rolling.vector_field),
-            solver,
+            stepper,
             # Python numbers (static): diffrax's check of `(t1 - t0) * dt0 >= 0` is
             # then decided at trace time, not a host callback in the program.
             t0=0.0,
@@ -400,7 +413,7 @@ def rotation_program(
             progress_meter=progress_meter,
             throw=False,
         )
-        ys = sol.ys
+        ys = saved_rows(sol, y0) if own_saves else sol.ys
         if ends is not None:  # rows (t0, t1) -> the sorted row times (0s, then 1s)
             ys = tuple(x[(np.asarray(t_sorted) == 1.0).astype(np.int64)] for x in ys)
         finite_ys = jnp.all(jnp.isfinite(jnp.stack(ys, axis=-1)), axis=-1)
@@ -447,6 +460,7 @@ def rotation_program(
     )
     res = RESULTS.where((start_status == 2) | outside_p0, RESULTS.outside_domain, res)
     res = RESULTS.where(mismatch, RESULTS.curve_mismatch, res)
+    res = RESULTS.where(~save_times_valid(ts, 1.0), RESULTS.save_times_invalid, res)
     res = RESULTS.where(~finite, RESULTS.nonfinite_input, res)
 
     nan = lambda x: jnp.where(finite, x, jnp.nan)

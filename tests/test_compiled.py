@@ -34,8 +34,9 @@ def _hlo(f, *args) -> str:
 def test_lift_program_has_no_host_callback(pair):
     # The general program that `jr.lift` runs, saving at t = 0 and 1 (`n_save=2`,
     # as `lift_many` and `holonomy`): the check is raised after it returns, so the
-    # program itself must hold none. (Interior save times go through
-    # `diffrax.SaveAt(ts=...)`, whose own two checks of `ts` are callbacks.)
+    # program itself must hold none. Interior save times are saved by the solver
+    # (`jaxroll/_saving.py`), not by `diffrax.SaveAt(ts=...)`, whose own two checks
+    # of `ts` would be callbacks: checked below with `n_save=101` and traced `ts`.
     curve = jr.curves.Polyline(jnp.asarray(SQUARE))
     p0 = jr.Config(jnp.zeros(5))
     args = (pair, p0, curve, np.array([0.0, 1.0]))
@@ -53,6 +54,10 @@ def test_lift_program_has_no_host_callback(pair):
     # The public entry point (with whatever route it dispatches the pair to).
     public = lambda pair, p0, curve: jr.lift(pair, p0, curve, n_save=2, throw=False)
     assert "callback" not in _hlo(public, pair, p0, curve).lower()
+    rows = lambda pair, p0, curve: jr.lift(pair, p0, curve, n_save=101, throw=False)
+    assert "callback" not in _hlo(rows, pair, p0, curve).lower()
+    traced = lambda p0, ts: jr.lift(pair, p0, curve, ts=ts, throw=False)
+    assert "callback" not in _hlo(traced, p0, jnp.linspace(0.0, 1.0, 7)).lower()
 
     # Sanity of the probe: an equinox check in the same program is a host callback.
     def checked(*a):

@@ -93,6 +93,7 @@ RESULTS_ITEMS = {
     "unreachable": ("not on the leaf", "Pick a target"),
     "curve_mismatch": ("does not start at p0", "Build the curve from p0"),
     "not_closed": ("does not close on its body", "Close the loop", "jr.lift"),
+    "save_times_invalid": ("must be increasing", "[0, 1]", "n_save="),
 }
 
 

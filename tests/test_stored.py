@@ -137,20 +137,39 @@ def test_recalled_lifts_and_checks_match_the_programs(store, monkeypatch):
     assert exports.n == len(calls)  # read back, not exported again
 
 
+@_stored.stored_program
+@eqx.filter_jit
+def _checked_toy(x):
+    # an `eqx.error_if` on a traced value is a host callback
+    return eqx.error_if(jnp.cos(x), x > 10.0, "too large")
+
+
 def test_host_callback_programs_run_as_written(store, monkeypatch):
-    # Interior save times go through `diffrax.SaveAt(ts=...)`, whose checks of `ts`
-    # are host callbacks: such a program cannot be stored, and says so once.
-    p0 = jr.Config(jnp.zeros(5))
-    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
-    traj = jr.lift(ELLIPSOID_PLANE, p0, curve, n_save=5)
+    # A program with a host callback cannot be stored: it runs as written and the
+    # store records it once, so that no later process tries to export it again.
+    x = jnp.linspace(0.0, 1.0, 3)
+    _assert_same(_checked_toy(x), jnp.cos(x))
     (marker,) = _files(store, ".none")
     assert "callback" in marker.read_text()
     assert not _files(store, ".bin")
     exports = _CountExports(monkeypatch)
     _stored._MEMORY.clear()
-    again = jr.lift(ELLIPSOID_PLANE, p0, curve, n_save=5)
+    _assert_same(_checked_toy(x), jnp.cos(x))
     assert exports.n == 0
-    _assert_same(again.states, traj.states)
+    with pytest.raises(Exception, match="too large"):
+        _checked_toy(x + 20.0)
+
+
+def test_interior_saves_are_stored(store, monkeypatch):
+    # The general route with interior rows (`jr.lift`'s default n_save=101) holds
+    # no callback (`jaxroll/_saving.py`), so it is stored like the others.
+    p0 = jr.Config(jnp.zeros(5))
+    curve = jr.curves.Polyline(jnp.asarray(SQUARE))
+    jax.config.update("jax_compilation_cache_dir", None)
+    expected = jr.lift(ELLIPSOID_PLANE, p0, curve)
+    jax.config.update("jax_compilation_cache_dir", str(store.parent))
+    _assert_same(jr.lift(ELLIPSOID_PLANE, p0, curve), expected)
+    assert len(_files(store, ".bin")) == 1 and not _files(store, ".none")
 
 
 def test_user_functions_and_tracers_are_not_stored(store):
