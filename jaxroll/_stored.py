@@ -260,7 +260,7 @@ def _export(fn, treedef, statics, arrays):
     # A stored program is only recalled by the same jaxlib (its version is in the
     # key), so custom calls without cross-version guarantees (LAPACK's QR, for
     # example) are safe here: allow those that export names, and try again.
-    allowed: set[str] = set()
+    allowed = set(_KNOWN_CUSTOM_CALLS)
     for _ in range(8):
         checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in allowed]
         try:
@@ -285,6 +285,17 @@ def _export(fn, treedef, statics, arrays):
 
 
 _CUSTOM_CALL = re.compile(r"custom_call @([\w.$-]+)")
+# jaxlib's CPU LAPACK kernels, allowed from the start: each target that export names
+# otherwise costs a second export (lowering again) of the whole program.
+_KNOWN_CUSTOM_CALLS = frozenset(
+    f"lapack_{t}{op}_ffi"
+    for t in "sdcz"
+    for op in (
+        "geqrf", "geqp3", "orgqr", "ungqr", "ormqr", "unmqr", "getrf", "potrf",
+        "gesdd", "gesvd", "syevd", "heevd", "geev", "gees", "gehrd", "sytrd",
+        "hetrd", "trsm", "gtsv", "tridiagonal_solve",
+    )
+)  # fmt: skip
 
 
 _ARRAY = object()
