@@ -44,9 +44,10 @@ from ._results import RESULTS, raise_if_failed
 from ._rotation_lift import rotation_program, use_rotation_route
 from ._saving import (
     SaveTimes,
+    WrappedSolver,
     loop_kind,
+    rows_with_final,
     save_times_valid,
-    saved_rows,
 )
 from ._stored import stored_program
 from ._surface import AbstractSurface
@@ -285,7 +286,7 @@ class _Problem(eqx.Module):
         return bad(state), charts, bad(pose), bad(omega), bad(s)
 
 
-class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+class _ChartSwitching(WrappedSolver):
     """Wraps a diffrax solver: after each step, moves contact points near a chart edge
     to a better chart (`_Problem.switch`) and resets the wrapped solver's state for
     those batch elements (an FSAL solver then re-evaluates its first stage). A point
@@ -294,38 +295,6 @@ class _ChartSwitching(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
     starting charts, consistently with the chart indices it carries."""
 
     solver: diffrax.AbstractSolver
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
-    def interpolation_cls(self):  # pyright: ignore
-        return self.solver.interpolation_cls
-
-    @property
-    def scan_kind(self):
-        # Read by `diffrax.ForwardMode` (lift sets the wrapped solver's to "lax").
-        return getattr(self.solver, "scan_kind", "lax")
-
-    @property
-    def term_compatible_contr_kwargs(self):
-        return self.solver.term_compatible_contr_kwargs
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def strong_order(self, terms):
-        return self.solver.strong_order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
-
-    def init(self, terms, t0, t1, y0, args):
-        return self.solver.init(terms, t0, t1, y0, args)
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         y1, y_error, dense_info, solver_state, result = self.solver.step(
@@ -716,12 +685,7 @@ def _lift_program(
         progress_meter=progress_meter,
         throw=False,
     )
-    ys = sol.ys
-    if own_saves:
-        ys = tuple(
-            jnp.concatenate([r, f.astype(r.dtype)])
-            for r, f in zip(saved_rows(sol, _pack(y0)), ys, strict=True)
-        )
+    ys = rows_with_final(sol, _pack(y0)) if own_saves else sol.ys
     ys = jnp.stack(ys, axis=-1)
     if ends is not None:
         rows = np.asarray(list(ends) + [1], np.int64)

@@ -48,8 +48,8 @@ from ._results import RESULTS, raise_if_failed
 from ._saving import (
     SaveTimes,
     loop_kind,
+    rows_with_final,
     save_times_valid,
-    saved_rows,
 )
 from ._stored import stored_program
 from ._types import Trajectory
@@ -455,12 +455,7 @@ def _roll_program(pair, p0, omega, v, ts, t1, options):
         progress_meter=meter,
         throw=False,
     )
-    ys = sol.ys
-    if own_saves:
-        ys = tuple(
-            jnp.concatenate([r, f.astype(r.dtype)])
-            for r, f in zip(saved_rows(sol, _pack(y0)), ys, strict=True)
-        )
+    ys = rows_with_final(sol, _pack(y0)) if own_saves else sol.ys
     ys = jnp.stack(ys, axis=-1)
     if ends is not None:
         ys = ys[np.asarray(ends + (1,))]
@@ -929,7 +924,7 @@ def disk_lift_program(pair, p0, curve, ts, rtol, atol, curve_tol, max_steps):
         return psi, psi
 
     _, psi = jax.lax.scan(unwrap, psi0, (raw, moving))
-    s = jnp.concatenate([saved_rows(sol, jnp.zeros((), dtype)), sol.ys.astype(dtype)])
+    s = rows_with_final(sol, jnp.zeros((), dtype))
     u1 = u1_0 + sigma * s / r
     states = jnp.concatenate([u1[:, None], x, psi[:, None]], axis=1)
     vv = jnp.where(moving, v, 1.0)

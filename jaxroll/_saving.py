@@ -24,7 +24,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-__all__ = ["SaveTimes", "loop_kind", "save_times_valid", "saved_rows"]
+__all__ = [
+    "SaveTimes",
+    "WrappedSolver",
+    "loop_kind",
+    "rows_with_final",
+    "save_times_valid",
+    "saved_rows",
+]
 
 
 def save_times_valid(ts: Array, t1) -> Array:
@@ -34,17 +41,12 @@ def save_times_valid(ts: Array, t1) -> Array:
     return inside & jnp.all(ts[1:] >= ts[:-1])
 
 
-class SaveTimes(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
-    """A diffrax solver that also saves the solution at the times `ts` (n,),
-    increasing in `[t0, t1]`, into its state: `(inner state, next index, rows)`,
-    rows shaped like `y0` with a leading axis n (inf where not reached). Read them
-    with `saved_rows(sol)` after a solve with `diffrax.SaveAt(solver_state=True)`."""
+class WrappedSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """A diffrax solver around another, `solver`: everything but `step` (and what a
+    subclass overrides) is the wrapped solver's. Base of `SaveTimes` and of the lift's
+    chart-switching solver."""
 
-    solver: diffrax.AbstractSolver
-    ts: Array
-    # "checkpointed" under `RecursiveCheckpointAdjoint` (reverse mode), "lax" under
-    # `ForwardMode`: what diffrax's own saving loop uses (`loop_kind`)
-    kind: str = eqx.field(static=True, default="checkpointed")
+    solver: eqx.AbstractVar[diffrax.AbstractSolver]
 
     @property
     def term_structure(self):
@@ -56,7 +58,8 @@ class SaveTimes(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
 
     @property
     def scan_kind(self):
-        # read by `diffrax.ForwardMode`
+        # Read by `diffrax.ForwardMode` (a bare Runge-Kutta solver's stages must be a
+        # plain `lax` scan to be forward-differentiable; it cannot see through us).
         return getattr(self.solver, "scan_kind", "lax")
 
     @property
@@ -73,15 +76,32 @@ class SaveTimes(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
         return self.solver.error_order(terms)
 
     def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+
+class SaveTimes(WrappedSolver):
+    """A diffrax solver that also saves the solution at the times `ts` (n,),
+    increasing in `[t0, t1]`, into its state: `(inner state, next index, rows)`,
+    rows shaped like `y0` with a leading axis n (inf where not reached). Read them
+    with `saved_rows(sol, y0)` (or `rows_with_final`) after a solve with
+    `diffrax.SaveAt(solver_state=True)`."""
+
+    solver: diffrax.AbstractSolver
+    ts: Array
+    # "checkpointed" under `RecursiveCheckpointAdjoint` (reverse mode), "lax" under
+    # `ForwardMode`: what diffrax's own saving loop uses (`loop_kind`)
+    kind: str = eqx.field(static=True, default="checkpointed")
+
+    def init(self, terms, t0, t1, y0, args):
         n = self.ts.shape[0]
         rows = jax.tree_util.tree_map(
             lambda y: jnp.full((n,) + jnp.shape(y), jnp.inf, jnp.result_type(y)), y0
         )
         inner = self.solver.init(terms, t0, t1, y0, args)
         return inner, jnp.zeros((), jnp.int32), rows
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         inner, k, rows = solver_state
@@ -126,6 +146,16 @@ def saved_rows(sol: diffrax.Solution, like):
     (Python numbers are float64 there) and come back in float32."""
     return jax.tree_util.tree_map(
         lambda r, y: r.astype(jnp.result_type(y)), sol.solver_state[2], like
+    )
+
+
+def rows_with_final(sol: diffrax.Solution, like):
+    """`saved_rows(sol, like)` followed by the row of `t1` (a solve saved with
+    `diffrax.SaveAt(t1=True, solver_state=True)`): leading axis n + 1."""
+    return jax.tree_util.tree_map(
+        lambda r, f: jnp.concatenate([r, f.astype(r.dtype)]),
+        saved_rows(sol, like),
+        sol.ys,
     )
 
 

@@ -55,20 +55,9 @@ __all__ = ["stored_program"]
 
 _SUBDIR = "programs"
 _FORMAT = 1
-# Modules whose classes and values are the same in every process with the same
-# versions installed (the versions and jaxroll's source are part of the key).
-_SAFE_MODULES = (
-    "jaxroll",
-    "jax",
-    "jaxlib",
-    "numpy",
-    "equinox",
-    "diffrax",
-    "optimistix",
-    "lineax",
-    "optax",
-    "builtins",
-)
+# The libraries whose versions are part of the key, and (with jaxroll's own source,
+# also in the key, and Python's builtins) the modules whose classes and values are the
+# same in every process with those versions installed.
 _LIBRARIES = (
     "jax",
     "jaxlib",
@@ -77,8 +66,10 @@ _LIBRARIES = (
     "diffrax",
     "optimistix",
     "lineax",
+    "optax",
     "flatbuffers",
 )
+_SAFE_MODULES = frozenset(_LIBRARIES) - {"flatbuffers"} | {"jaxroll", "builtins"}
 
 
 class _Unsafe(Exception):
