@@ -12,6 +12,7 @@ import optimistix as optx
 
 from ._brackets import _frame_function, hall_basis, word_str
 from ._contact import Config, ContactPair
+from ._lsq import jacobian_jvp
 from ._misc import safe_norm, wrap_angle
 from ._rank import (
     _broadcast_pair,
@@ -222,10 +223,14 @@ def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
         g = pair.pose(Config(y, charts0), check=False)
         return (g - target)[:3].reshape(-1)
 
+    # The Jacobian by one batched forward pass per step (`jacobian_jvp`), not by
+    # `jax.linearize`, whose linear function would re-run the flow's loop.
+    gap = jacobian_jvp(lambda t: pose_gap(flow(t)), t0)
     sol = optx.least_squares(
-        lambda t, args: pose_gap(flow(t)),
+        lambda t, args: gap(t),
         optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
         t0,
+        options=dict(jac="fwd"),
         max_steps=64,
         throw=False,
     )

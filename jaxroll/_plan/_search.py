@@ -20,6 +20,7 @@ from jaxtyping import Array
 from .._contact import Config, ContactPair
 from .._curves import Polyline
 from .._lift import lift
+from .._lsq import final_residual, jacobian_jvp
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
 from .._stored import stored_program
@@ -49,7 +50,10 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
 
     Jacobians are forward-mode (`diffrax.ForwardMode` through the lift, LM's
     `jac="fwd"`): one batched tangent pass, no checkpointed reverse pass to trace,
-    transpose and compile (see `refine_batch`)."""
+    transpose and compile (see `refine_batch`). The pass is built once per LM step
+    with the residual (`jacobian_jvp`) and the final residual is the solver's own
+    (`final_residual`), so the program holds one copy of the lift, not four (the
+    linear function of `jax.linearize` re-runs the lift's loop at each use)."""
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
 
@@ -72,8 +76,13 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
         return jnp.where(traj.result == RESULTS.successful, r, 1e3)
 
     x0 = vertices[free].reshape(-1)
+    # Side by side on a 2-core CPU (fresh processes, no cache), the first plan of an
+    # ellipsoid (1, 0.8, 1.3) on the plane 31.5 -> 22.2 s (this program's XLA
+    # compile 12.9 -> 6.1 s; later plans 0.45 -> 0.33 s), of a ball on a ball of
+    # radius 2 37.3 -> 25.5 s (0.43 -> 0.14 s).
+    fn = jacobian_jvp(lambda x: residual(x, None), x0)
     sol = optx.least_squares(
-        residual,
+        lambda x, args: fn(x),
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
         x0,
         options=dict(jac="fwd"),
@@ -81,7 +90,7 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
         throw=False,
     )
     v = vertices.at[free].set(sol.value.reshape(-1, 2))
-    return v, safe_norm(residual(sol.value, None))
+    return v, safe_norm(final_residual(sol, fn))
 
 
 @stored_program

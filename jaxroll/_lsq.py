@@ -1,0 +1,65 @@
+"""Least squares through lifts: what optimistix's Gauss-Newton solvers need to stay
+small when their residual runs a diffrax solve (the planners' refinements)."""
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array
+
+
+def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Array]:
+    """`fn` (a 1-d array to an array) with a JVP rule that builds the whole Jacobian
+    by forward mode together with the value (`jax.jacfwd`) and applies it to the
+    tangent.
+
+    For `optx.least_squares(..., options=dict(jac="fwd"))` around a residual with a
+    loop in it (a diffrax lift). The solver linearises the residual with
+    `jax.linearize`, which cannot split a `while_loop`'s primal from its tangents,
+    so the linear function re-runs the whole loop at each of its uses
+    (Levenberg-Marquardt materialises it and its trust region applies it once
+    more), and each use is one more copy of the loop in the compiled program.
+    Here the Jacobian is computed once per linearisation and its uses are matrix
+    products. Same values and first derivatives as `fn` (the JVP itself is not
+    differentiable again).
+
+    `x` is an example input (its shape and dtype): `fn` and its Jacobian are traced
+    once, here (`eqx.filter_closure_convert`), not once per use: optimistix traces
+    the residual several times (its structure, `init`, the loop's body)."""
+    jac_fn = eqx.filter_closure_convert(
+        jax.jacfwd(lambda x: _twice(fn(x)), has_aux=True), x
+    )
+
+    @jax.custom_jvp
+    def wrapped(x):
+        # (optimistix only takes its shape and linearises it: the value comes from
+        # the Jacobian's program, whose tangents JAX drops where they are unused)
+        return jac_fn(x)[1]
+
+    @wrapped.defjvp
+    def _jvp(primals, tangents):
+        (x,), (tx,) = primals, tangents
+        jac, value = jac_fn(x)
+        return value, jnp.tensordot(jac, tx, axes=tx.ndim)
+
+    return wrapped
+
+
+def _twice(y):
+    return y, y
+
+
+def final_residual(sol, residual: Callable[[Array], Array]) -> Array:
+    """The residual at `sol.value` of an `optx.least_squares` solution of a
+    Gauss-Newton-type solver (Levenberg-Marquardt, Dogleg): the one its state holds
+    for the last accepted point (optimistix >= 0.0.10), else `residual(sol.value)`
+    (another copy of the residual's program)."""
+    f_info = getattr(sol.state, "f_info", None)
+    value = getattr(f_info, "residual", None)
+    if (
+        isinstance(value, jax.Array)
+        and value.shape == jax.eval_shape(residual, sol.value).shape
+    ):
+        return value
+    return residual(sol.value)

@@ -1,0 +1,147 @@
+"""Least squares through loops (jaxroll/_lsq.py): `jacobian_jvp` against plain
+autodiff of the same function and a closed form, `final_residual` against the
+residual re-evaluated at the solution, and the size of the planners' refinement
+program (one copy of the lift's loops, not one per use of the linearisation)."""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+from conftest import FLOAT64
+
+import jaxroll as jr
+from jaxroll._contact import Config
+from jaxroll._lsq import final_residual, jacobian_jvp
+from jaxroll._plan._search import refine_polyline
+
+pytestmark = pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
+
+
+def _decay(x):
+    """y' = -x0 y + x1, y(0) = 1, adaptive Tsit5 to t = 1, saved at t = 0.5 and 1:
+    a residual with a while loop in it. Closed form y = c + (1 - c) e^{-x0 t},
+    c = x1 / x0."""
+    term = diffrax.ODETerm(lambda t, y, args: -args[0] * y + args[1])
+    sol = diffrax.diffeqsolve(
+        term,
+        diffrax.Tsit5(),
+        0.0,
+        1.0,
+        0.1,
+        jnp.ones((), x.dtype),
+        args=x,
+        saveat=diffrax.SaveAt(ts=jnp.array([0.5, 1.0])),
+        stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-12),
+        adjoint=diffrax.ForwardMode(),
+    )
+    return sol.ys - jnp.array([0.7, 0.6])
+
+
+def _closed(x):
+    c = x[1] / x[0]
+    t = jnp.array([0.5, 1.0])
+    return c + (1 - c) * jnp.exp(-x[0] * t) - jnp.array([0.7, 0.6])
+
+
+def test_jacobian_jvp_values_and_derivatives():
+    x = jnp.array([0.8, 0.3])
+    fn = jacobian_jvp(_decay, x)
+    tangent = jnp.array([0.3, -1.1])
+
+    @jax.jit
+    def everything(point):
+        value, lin = jax.linearize(fn, point)  # what optimistix does (jac="fwd")
+        return dict(
+            value=fn(point),
+            jvp=jax.jvp(fn, (point,), (tangent,)),
+            jac=jax.jacfwd(fn)(point),
+            lin=jax.vmap(lin)(jnp.eye(2)).T,
+            ref_value=_decay(point),
+            ref_jvp=jax.jvp(_decay, (point,), (tangent,)),
+            closed=_closed(point),
+            closed_jac=jax.jacfwd(_closed)(point),
+        )
+
+    for point in (x, jnp.array([1.7, -0.2])):
+        out = everything(point)
+        np.testing.assert_allclose(out["value"], out["ref_value"], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(out["value"], out["closed"], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(out["jvp"][0], out["ref_jvp"][0], atol=1e-15)
+        np.testing.assert_allclose(
+            out["jvp"][1], out["ref_jvp"][1], rtol=1e-12, atol=1e-14
+        )
+        np.testing.assert_allclose(out["jac"], out["closed_jac"], atol=1e-9)
+        np.testing.assert_allclose(out["lin"], out["jac"], rtol=1e-12, atol=1e-14)
+    # batched (the planners call it under lax.map and vmap)
+    xs = jnp.array([[0.8, 0.3], [1.2, 0.1], [2.0, 0.5]])
+    np.testing.assert_allclose(
+        jax.jit(jax.vmap(jax.jacfwd(fn)))(xs),
+        jax.vmap(jax.jacfwd(_closed))(xs),
+        atol=1e-9,
+    )
+
+
+def test_levenberg_marquardt_through_jacobian_jvp():
+    # The same solution as with the plain residual, and `final_residual` is the
+    # residual at `sol.value` without evaluating it again.
+    x0 = jnp.array([1.0, 0.0])
+    fn = jacobian_jvp(_decay, x0)
+    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12)
+    kw = dict(options=dict(jac="fwd"), max_steps=64, throw=False)
+    solve = eqx.filter_jit(
+        lambda f, steps: optx.least_squares(
+            lambda x, a: f(x), solver, x0, **{**kw, "max_steps": steps}
+        )
+    )
+    sol = solve(fn, 64)
+    ref = solve(_decay, 64)
+    assert sol.result == optx.RESULTS.successful
+    np.testing.assert_allclose(sol.value, ref.value, rtol=1e-10)
+    # the closed form's zero: y(0.5) = 0.7 and y(1) = 0.6
+    np.testing.assert_allclose(_closed(sol.value), 0.0, atol=1e-10)
+    residual = jax.jit(_decay)
+    r = final_residual(sol, fn)
+    np.testing.assert_allclose(r, residual(sol.value), rtol=0, atol=1e-14)
+    # after a few steps too (not at the solution yet): still the residual at the
+    # returned point
+    early = solve(fn, 2)
+    np.testing.assert_allclose(
+        final_residual(early, fn), residual(early.value), rtol=0, atol=1e-14
+    )
+    assert float(jnp.linalg.norm(final_residual(early, fn))) > 1e-6
+
+
+def test_refinement_program_holds_one_copy_of_the_lift():
+    # `jax.linearize` of a while loop re-runs the loop in its linear function, and
+    # Levenberg-Marquardt used it twice per step, plus one more lift for the final
+    # residual: 19 while loops for a lift of 5. With `jacobian_jvp` and
+    # `final_residual` the refinement is the lift's Jacobian pass and LM's loop.
+    pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    p0 = Config(jnp.array([0.1, 0.2, 0.0, 0.0, 0.3]))
+    pf = Config(jnp.array([0.3, 0.2, 0.4, -0.3, 0.2]))
+    v = jnp.array([[0.0, 0.0], [0.2, -0.1], [0.3, 0.1], [0.4, -0.3]])
+    free = jnp.array([1, 2])
+    opts = dict(rtol=1e-7, atol=1e-7, max_steps=256)
+
+    def lift_end(v):
+        return jr.lift(
+            pair,
+            p0,
+            jr.curves.Polyline(v),
+            on="obj2",
+            n_save=2,
+            throw=False,
+            adjoint=diffrax.ForwardMode(),
+            **opts,
+        ).final.coords
+
+    def refine(v):
+        return refine_polyline(pair, p0, pf, v, free, n_iter=8, **opts)
+
+    lift_loops = jax.jit(lift_end).lower(v).as_text().count("stablehlo.while")
+    refine_loops = jax.jit(refine).lower(v).as_text().count("stablehlo.while")
+    assert lift_loops >= 1
+    assert refine_loops <= lift_loops + 1, (lift_loops, refine_loops)
