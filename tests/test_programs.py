@@ -18,6 +18,7 @@ from conftest import FLOAT64
 
 import jaxroll as jr
 from jaxroll._brackets import _nested_frame, _second_order_frame
+from jaxroll._plan import _search
 from jaxroll._plan._search import equivalent_ball_candidates, middle_radius
 
 _TRACES: list[str] = []
@@ -151,3 +152,50 @@ def test_ellipsoid_plan_second_axes_no_retrace():
         res2 = jr.plan(jr.ContactPair(jr.Ellipsoid(1.1, 0.9, 1.2), jr.Plane()), p0, pf)
     assert t == []
     assert res2.status == "converged" and float(res2.error) <= 1e-9
+
+
+def test_search_rounds_of_any_size_share_one_program():
+    # A round of one candidate, then rounds of three (as the planners do), none
+    # reaching tol = 0: every round runs, and the refinement compiles once.
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    p0 = jr.Config(jnp.array([0.1, 0.2, 0.0, 0.0, 0.3]))
+    pf = jr.Config(jnp.array([0.3, -0.2, 0.6, -0.4, 0.2]))
+    line = jnp.linspace(p0.u2, pf.u2, 5)
+
+    def make(k):
+        n = 1 if k == 0 else 3
+        bumps = jnp.sin(jnp.arange(1.0, n + 1.0))[:, None, None] * 0.1
+        return line[None] + bumps * jnp.array([0.0, 1.0, 1.0, 1.0, 0.0])[None, :, None]
+
+    calls = []
+    real = _search.refine_batch
+
+    def counted(*args):
+        calls.append(args[3].shape)
+        return real(*args)
+
+    with traces() as t:
+        _search.refine_batch = counted
+        try:
+            v, r = _search.search_rounds(
+                pair,
+                p0,
+                pf,
+                make,
+                (1, 2, 3),
+                rounds=3,
+                n_iter=2,
+                rtol=1e-9,
+                atol=1e-9,
+                max_steps=256,
+                tol=0.0,
+            )
+        finally:
+            _search.refine_batch = real
+    assert calls == [(1, 5, 2)] * 7
+    assert t.count("refine_batch") == 1, t
+    assert v.shape == (5, 2) and np.isfinite(r)
+    # the best of all rounds: no refined candidate ends closer than the one returned
+    for cand in [make(0)[0], make(1)[0], make(1)[2]]:
+        _, r_one = real(pair, p0, pf, cand[None], (1, 2, 3), 2, 1e-9, 1e-9, 256)
+        assert r <= float(r_one[0]) + 1e-15

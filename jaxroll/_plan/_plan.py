@@ -430,8 +430,14 @@ class ConvexPlanePlanner(AbstractPlanner):
                 scales = np.exp(np.linspace(-0.3, 0.3, self.restarts))
             else:
                 scales = np.exp(rng.normal(0.0, 0.4, self.restarts))
-            return equivalent_ball_candidates(
-                pair, p0, pf, jnp.asarray(r_mid * scales, dtype)
+            # One radius per call, so that rounds of one and of `restarts`
+            # candidates share one compiled program.
+            radii = jnp.asarray(r_mid * scales, dtype)
+            return jnp.concatenate(
+                [
+                    equivalent_ball_candidates(pair, p0, pf, radii[i : i + 1])
+                    for i in range(radii.shape[0])
+                ]
             )
 
         n = sum(k for _, k in LAYOUT) - len(LAYOUT) + 1

@@ -143,17 +143,26 @@ def search_rounds(
     tol,
     bar=None,
 ):
-    """Refine batches of candidates (`make_candidates(k)` for round k, one vmapped
-    call per round) until one reaches the target to `tol / 100`: returns the best
-    vertices and its residual norm. `bar` (a `jr.Progress`) counts the rounds (all
+    """Refine rounds of candidates (`make_candidates(k)` for round k, one
+    `refine_batch` call per candidate, the round's best kept) until one reaches the
+    target to `tol / 100`: returns the best vertices and its residual norm. `bar` (a `jr.Progress`) counts the rounds (all
     of them when the search stops early)."""
     free = tuple(int(i) for i in free)
     best_v, best_r = None, np.inf
     for k in range(rounds):
-        vs, res = refine_batch(
-            pair, p0, pf, make_candidates(k), free, n_iter, rtol, atol, max_steps
-        )
-        res = np.where(np.isfinite(np.asarray(res)), np.asarray(res), np.inf)
+        candidates = make_candidates(k)
+        # One candidate per call: `refine_batch` runs its candidates one after
+        # another anyway (`lax.map`), and rounds of different sizes (one candidate
+        # first, then `restarts`) would compile the program once per size.
+        refined = [
+            refine_batch(
+                pair, p0, pf, candidates[i : i + 1], free, n_iter, rtol, atol, max_steps
+            )
+            for i in range(candidates.shape[0])
+        ]
+        vs = jnp.concatenate([v for v, _ in refined])
+        res = np.concatenate([np.asarray(r) for _, r in refined])
+        res = np.where(np.isfinite(res), res, np.inf)
         i = int(np.argmin(res))
         if best_v is None or res[i] < best_r:
             best_v, best_r = vs[i], float(res[i])
