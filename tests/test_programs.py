@@ -156,7 +156,8 @@ def test_ellipsoid_plan_second_axes_no_retrace():
 
 def test_search_rounds_of_any_size_share_one_program():
     # A round of one candidate, then rounds of three (as the planners do), none
-    # reaching tol = 0: every round runs, and the refinement compiles once.
+    # reaching tol = 0: every candidate of every round is refined, and the
+    # refinement compiles once.
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
     p0 = jr.Config(jnp.array([0.1, 0.2, 0.0, 0.0, 0.3]))
     pf = jr.Config(jnp.array([0.3, -0.2, 0.6, -0.4, 0.2]))
@@ -195,6 +196,27 @@ def test_search_rounds_of_any_size_share_one_program():
     assert calls == [(1, 5, 2)] * 7
     assert t.count("refine_batch") == 1, t
     assert v.shape == (5, 2) and np.isfinite(r)
+    # a round stops at the first candidate that reaches the target (any residual
+    # passes tol = 1e9)
+    calls.clear()
+    _search.refine_batch = counted
+    try:
+        _search.search_rounds(
+            pair,
+            p0,
+            pf,
+            make,
+            (1, 2, 3),
+            rounds=3,
+            n_iter=2,
+            rtol=1e-9,
+            atol=1e-9,
+            max_steps=256,
+            tol=1e9,
+        )
+    finally:
+        _search.refine_batch = real
+    assert calls == [(1, 5, 2)]
     # the best of all rounds: no refined candidate ends closer than the one returned
     for cand in [make(0)[0], make(1)[0], make(1)[2]]:
         _, r_one = real(pair, p0, pf, cand[None], (1, 2, 3), 2, 1e-9, 1e-9, 256)

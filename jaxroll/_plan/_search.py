@@ -144,28 +144,29 @@ def search_rounds(
     bar=None,
 ):
     """Refine rounds of candidates (`make_candidates(k)` for round k, one
-    `refine_batch` call per candidate, the round's best kept) until one reaches the
-    target to `tol / 100`: returns the best vertices and its residual norm. `bar` (a `jr.Progress`) counts the rounds (all
+    `refine_batch` call per candidate) until one reaches the target to `tol / 100`:
+    returns the best vertices refined so far and its residual norm (inf if every
+    one was non-finite). `bar` (a `jr.Progress`) counts the rounds (all
     of them when the search stops early)."""
     free = tuple(int(i) for i in free)
     best_v, best_r = None, np.inf
     for k in range(rounds):
         candidates = make_candidates(k)
         # One candidate per call: `refine_batch` runs its candidates one after
-        # another anyway (`lax.map`), and rounds of different sizes (one candidate
-        # first, then `restarts`) would compile the program once per size.
-        refined = [
-            refine_batch(
+        # another anyway (`lax.map`), rounds of different sizes (one candidate
+        # first, then `restarts`) would compile the program once per size, and the
+        # round stops at the first candidate that reaches the target.
+        for i in range(candidates.shape[0]):
+            v, r = refine_batch(
                 pair, p0, pf, candidates[i : i + 1], free, n_iter, rtol, atol, max_steps
             )
-            for i in range(candidates.shape[0])
-        ]
-        vs = jnp.concatenate([v for v, _ in refined])
-        res = np.concatenate([np.asarray(r) for _, r in refined])
-        res = np.where(np.isfinite(res), res, np.inf)
-        i = int(np.argmin(res))
-        if best_v is None or res[i] < best_r:
-            best_v, best_r = vs[i], float(res[i])
+            r = float(np.asarray(r)[0])
+            if np.isfinite(r) and (best_v is None or r < best_r):
+                best_v, best_r = v[0], r
+            if best_r <= tol * 1e-2:
+                break
+        if best_v is None:  # every candidate so far non-finite: keep one
+            best_v = v[0]
         if bar is not None:
             bar.update(1 if best_r > tol * 1e-2 else rounds - k)
         if best_r <= tol * 1e-2:
