@@ -21,8 +21,10 @@ def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Ar
     (Levenberg-Marquardt materialises it and its trust region applies it once
     more), and each use is one more copy of the loop in the compiled program.
     Here the Jacobian is computed once per linearisation and its uses are matrix
-    products. Same values and first derivatives as `fn` (the JVP itself is not
-    differentiable again).
+    products. Same values and first derivatives with respect to `x` as `fn` (the
+    JVP itself is not differentiable again, and what `fn` closes over is a
+    constant of the rule: this is for a solver's own linearisation, not for
+    differentiating through the solve).
 
     `x` is an example input (its shape and dtype): `fn` and its Jacobian are traced
     once, here (`eqx.filter_closure_convert`), not once per use: optimistix traces
@@ -33,8 +35,8 @@ def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Ar
 
     @jax.custom_jvp
     def wrapped(x):
-        # (optimistix only takes its shape and linearises it: the value comes from
-        # the Jacobian's program, whose tangents JAX drops where they are unused)
+        # optimistix only takes its shape and linearises it; evaluated on its own
+        # it computes the Jacobian too (the one trace serves both)
         return jac_fn(x)[1]
 
     @wrapped.defjvp
