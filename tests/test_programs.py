@@ -154,7 +154,7 @@ def test_ellipsoid_plan_second_axes_no_retrace():
     assert res2.status == "converged" and float(res2.error) <= 1e-9
 
 
-def test_search_rounds_of_any_size_share_one_program():
+def test_search_rounds_of_any_size_share_one_program(monkeypatch):
     # A round of one candidate, then rounds of three (as the planners do), none
     # reaching tol = 0: every candidate of every round is refined, and the
     # refinement compiles once.
@@ -175,47 +175,23 @@ def test_search_rounds_of_any_size_share_one_program():
         calls.append(args[3].shape)
         return real(*args)
 
+    monkeypatch.setattr(_search, "refine_batch", counted)
+
+    def search(tol):
+        calls.clear()
+        return _search.search_rounds(
+            pair, p0, pf, make, (1, 2, 3), rounds=3, n_iter=2, rtol=1e-9,
+            atol=1e-9, max_steps=256, tol=tol,
+        )  # fmt: skip
+
     with traces() as t:
-        _search.refine_batch = counted
-        try:
-            v, r = _search.search_rounds(
-                pair,
-                p0,
-                pf,
-                make,
-                (1, 2, 3),
-                rounds=3,
-                n_iter=2,
-                rtol=1e-9,
-                atol=1e-9,
-                max_steps=256,
-                tol=0.0,
-            )
-        finally:
-            _search.refine_batch = real
+        v, r = search(tol=0.0)
     assert calls == [(1, 5, 2)] * 7
     assert t.count("refine_batch") == 1, t
     assert v.shape == (5, 2) and np.isfinite(r)
     # a round stops at the first candidate that reaches the target (any residual
     # passes tol = 1e9)
-    calls.clear()
-    _search.refine_batch = counted
-    try:
-        _search.search_rounds(
-            pair,
-            p0,
-            pf,
-            make,
-            (1, 2, 3),
-            rounds=3,
-            n_iter=2,
-            rtol=1e-9,
-            atol=1e-9,
-            max_steps=256,
-            tol=1e9,
-        )
-    finally:
-        _search.refine_batch = real
+    search(tol=1e9)
     assert calls == [(1, 5, 2)]
     # the best of all rounds: no refined candidate ends closer than the one returned
     for cand in [make(0)[0], make(1)[0], make(1)[2]]:

@@ -57,7 +57,7 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
 
-    def residual(x, args):
+    def residual(x):
         v = vertices.at[free].set(x.reshape(-1, 2))
         traj = lift(
             pair,
@@ -80,7 +80,7 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     # ellipsoid (1, 0.8, 1.3) on the plane 31.5 -> 22.2 s (this program's XLA
     # compile 12.9 -> 6.1 s; later plans 0.45 -> 0.33 s), of a ball on a ball of
     # radius 2 37.3 -> 25.5 s (0.43 -> 0.14 s).
-    fn = jacobian_jvp(lambda x: residual(x, None), x0)
+    fn = jacobian_jvp(residual, x0)
     sol = optx.least_squares(
         lambda x, args: fn(x),
         optx.LevenbergMarquardt(rtol=1e-10, atol=1e-11),
