@@ -75,8 +75,24 @@ def test_holonomy_family_matches_lift():
         assert abs(dpsi - h) < 1e-9
 
 
+def test_holonomy_family_is_increasing_from_minus_pi_to_pi():
+    # What the Step 3 bisection over the whole parameter interval rests on: the
+    # family's closed-form holonomy is odd and strictly increasing, from -pi to pi,
+    # for every radius (it scales out: the polygons are scaled by the radius).
+    xs = jnp.linspace(-B.HALF_PI, B.HALF_PI, 4001)
+    for radius in (0.3, 1.0, 2.5):
+        h = np.asarray(
+            jax.jit(jax.vmap(lambda x, r=radius: B.loop_holonomy_x(x, jnp.asarray(r))))(
+                xs
+            )
+        )
+        assert np.all(np.diff(h) > 0)
+        assert abs(h[0] + np.pi) < 1e-12 and abs(h[-1] - np.pi) < 1e-12
+        assert np.allclose(h, -h[::-1], atol=1e-12)
+
+
 def test_holonomy_search_hits_targets():
-    deltas = jnp.array([1e-10, 0.3, -1.0, 2.5, -3.1])
+    deltas = jnp.array([1e-10, 0.3, -1.0, 2.5, -3.1, np.pi - 1e-9, -np.pi])
 
     @jax.jit
     def residual(delta):

@@ -24,7 +24,6 @@ LAYOUT = (
     ("bracket", 5),
     ("holonomy", 9),
 )
-GRID = 64  # even: s = 0 (where the family degenerates) is not a grid point
 
 
 def _psi_in_chart(sphere, R: Array, q1: Array, chart1) -> Array:
@@ -36,41 +35,39 @@ def _psi_in_chart(sphere, R: Array, q1: Array, chart1) -> Array:
 
 
 def holonomy_search(delta: Array, radius: Array) -> Array:
-    """Step 3's holonomy-matching search: lift a grid of candidate loops of the family
-    `B.step3_loop` (signed parameter s: l = |s|, mirrored for s < 0) in one batched
-    call, keep the best, refine by Newton's method (optimistix) on
-    `holonomy = delta`. Returns `s` in [-pi/2, pi/2]."""
+    """Step 3's holonomy-matching search over the loop family `B.step3_loop` (signed
+    parameter s: l = |s|, mirrored for s < 0): the loop whose closed-form holonomy
+    is `delta` (`holonomy_search_x`). Returns `s` in [-pi/2, pi/2]."""
     x = holonomy_search_x(delta, radius)
     return jnp.where(x < 0, -1.0, 1.0) * B.step2b_l(jnp.abs(x))
 
 
 def holonomy_search_x(delta: Array, radius: Array) -> Array:
     """`holonomy_search` in the polygon's signed parameter `x` (`B.loop_holonomy_x`,
-    the same loops): the family is explicit in `x`, so neither the grid nor Newton's
-    iterations nest a root find of `l -> x`. Returns `x` in [-pi/2, pi/2]."""
-    xs = jnp.linspace(-B.HALF_PI, B.HALF_PI, GRID, dtype=delta.dtype)
-    hs = jax.vmap(lambda x: B.loop_holonomy_x(x, radius))(xs)
-    i = jnp.argmin(jnp.abs(wrap_angle(hs - delta)))
+    the same loops), for `delta` in [-pi, pi]. Returns `x` in [-pi/2, pi/2].
+
+    The family's holonomy is explicit in `x`, odd and strictly increasing from -pi
+    at `x = -pi/2` to pi at `x = pi/2` (tests/test_plan.py checks it on a fine
+    grid), so `holonomy(x) - delta` (not wrapped) changes sign once on the whole
+    interval and bisection (optimistix) brackets the root from the start: no
+    derivative, hence no jvp or linear solve in the program, and one copy of the
+    family's holonomy in it (a grid of candidates to pick the bracket first would
+    be a second copy: about a fifth of the compile time of the plan's polylines).
+    It halves the bracket to round-off in ~52 of its 80 steps. `flip=False`
+    states the increase (the solver's default "detect" evaluates both ends and
+    checks the bracket with `eqx.error_if`, a host callback that keeps the whole
+    plan program out of JAX's persistent cache); the plan's pose check catches a
+    bad root."""
+    tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
 
     def fn(x, args):
-        x = jnp.clip(x, -B.HALF_PI, B.HALF_PI)
-        return wrap_angle(B.loop_holonomy_x(x, radius) - delta)
+        return B.loop_holonomy_x(x, radius) - delta
 
-    # The holonomy increases with x, so the root lies between the best grid point's
-    # neighbours (no wrap of the angle that close to it): bisection (optimistix)
-    # needs no derivative, hence no jvp or linear solve in the program, and halves
-    # the bracket to round-off in ~50 of its 80 steps. `flip=False` states that
-    # increase (the solver's default "detect" evaluates both ends and checks the
-    # bracket with `eqx.error_if`, a host callback that keeps the whole plan program
-    # out of JAX's persistent cache); the plan's pose check catches a bad root.
-    tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
-    lower = xs[jnp.maximum(i - 1, 0)]
-    upper = xs[jnp.minimum(i + 1, GRID - 1)]
     sol = optx.root_find(
         fn,
         optx.Bisection(rtol=tol, atol=tol, flip=False),
-        xs[i],
-        options=dict(lower=lower, upper=upper),
+        jnp.zeros_like(delta),
+        options=dict(lower=-B.HALF_PI, upper=B.HALF_PI),
         max_steps=80,
         throw=False,
     )

@@ -309,9 +309,10 @@ class BallPlanePlanner(AbstractPlanner):
     the plane (docs/math.md section 7): Step 1 rolls straight along the plane from u2^0
     to u2^f; Step 2 moves the ball's contact point to u1^f by Lemma 4.1 squares and
     one Step 2B polygon; Step 3 matches the remaining angle psi^f - psi with one loop
-    that is closed on the plane and on the ball (found by a grid and Newton search
-    on the loop family's closed-form holonomy). The ball's rolls are rotations in
-    closed form, so the whole path is one fixed-size plane polyline (22 vertices)
+    that is closed on the plane and on the ball (found by bisection on the loop
+    family's closed-form holonomy, which increases with the loop's parameter). The
+    ball's rolls are rotations in closed form, so the whole path is one fixed-size
+    plane polyline (22 vertices)
     and a batch of plans is one vmapped program (`plan_many`); the path is then
     lifted with `jr.lift` and its end checked against the target.
 
