@@ -2,6 +2,7 @@
 small when their residual runs a diffrax solve (the planners' refinements)."""
 
 from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -9,7 +10,9 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 
-def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Array]:
+def jacobian_jvp(
+    fn: Callable[[Array], Any], x: Array, *, has_aux: bool = False
+) -> Callable[[Array], Any]:
     """`fn` (a 1-d array to an array) with a JVP rule that builds the whole Jacobian
     by forward mode together with the value (`jax.jacfwd`) and applies it to the
     tangent.
@@ -28,7 +31,12 @@ def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Ar
 
     `x` is an example input (its shape and dtype): `fn` and its Jacobian are traced
     once, here (`eqx.filter_closure_convert`), not once per use: optimistix traces
-    the residual several times (its structure, `init`, the loop's body)."""
+    the residual several times (its structure, `init`, the loop's body).
+
+    `has_aux=True`: `fn` returns `(value, aux)` (aux an array, e.g. the end state of
+    the solve inside the residual, for `optx.least_squares(..., has_aux=True)` and
+    `final_aux`), and so does the result; the same forward pass differentiates
+    both, so the aux's tangent is its true JVP too."""
     jac_fn = eqx.filter_closure_convert(
         jax.jacfwd(lambda x: _twice(fn(x)), has_aux=True), x
     )
@@ -43,7 +51,8 @@ def jacobian_jvp(fn: Callable[[Array], Array], x: Array) -> Callable[[Array], Ar
     def _jvp(primals, tangents):
         (x,), (tx,) = primals, tangents
         jac, value = jac_fn(x)
-        return value, jnp.tensordot(jac, tx, axes=tx.ndim)
+        apply = lambda j: jnp.tensordot(j, tx, axes=tx.ndim)
+        return value, jax.tree_util.tree_map(apply, jac)
 
     return wrapped
 
@@ -65,3 +74,27 @@ def final_residual(sol, residual: Callable[[Array], Array]) -> Array:
     ):
         return value
     return residual(sol.value)
+
+
+def final_aux(sol, fn: Callable[[Array], tuple[Array, Any]]) -> Any:
+    """The aux at `sol.value` of an `optx.least_squares(..., has_aux=True)` solution
+    of a Gauss-Newton-type solver: the one its state holds with the last accepted
+    point (`state.aux`, set together with `state.f_info` from the same accepted
+    evaluation in optimistix 0.0.10 and 0.1.0), else `fn(sol.value)[1]` (another
+    copy of the residual's program). Not `sol.aux`: optimistix 0.1.0's step returns
+    the previous state's aux, one accepted step behind `sol.value`. Pass `fn` as
+    the `jacobian_jvp` wrapper, whose shapes are known without tracing the solve
+    inside it again."""
+    aux = getattr(sol.state, "aux", None)
+    expected = jax.eval_shape(lambda y: fn(y)[1], sol.value)
+    same = jax.tree_util.tree_structure(aux) == jax.tree_util.tree_structure(
+        expected
+    ) and all(
+        isinstance(a, jax.Array) and a.shape == e.shape and a.dtype == e.dtype
+        for a, e in zip(
+            jax.tree_util.tree_leaves(aux),
+            jax.tree_util.tree_leaves(expected),
+            strict=True,
+        )
+    )
+    return aux if same else fn(sol.value)[1]

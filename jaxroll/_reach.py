@@ -12,7 +12,7 @@ import optimistix as optx
 
 from ._brackets import _frame_function, hall_basis, word_str
 from ._contact import Config, ContactPair
-from ._lsq import jacobian_jvp
+from ._lsq import final_aux, final_residual, jacobian_jvp
 from ._misc import safe_norm, wrap_angle
 from ._rank import (
     _broadcast_pair,
@@ -223,19 +223,26 @@ def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
         g = pair.pose(Config(y, charts0), check=False)
         return (g - target)[:3].reshape(-1)
 
+    def gap_and_end(t):
+        y = flow(t)
+        return pose_gap(y), y
+
     # The Jacobian by one batched forward pass per step (`jacobian_jvp`), not by
-    # `jax.linearize`, whose linear function would re-run the flow's loop.
-    gap = jacobian_jvp(lambda t: pose_gap(flow(t)), t0)
+    # `jax.linearize`, whose linear function would re-run the flow's loop. The
+    # flow's end rides along as the aux, so the closest point and its residual are
+    # read from the solver's state at the solution (`final_residual`,
+    # `final_aux`) instead of flowing once more (each flow is a whole diffrax
+    # solve in the program).
+    gap = jacobian_jvp(gap_and_end, t0, has_aux=True)
     sol = optx.least_squares(
         lambda t, args: gap(t),
         optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
         t0,
+        has_aux=True,
         options=dict(jac="fwd"),
         max_steps=64,
         throw=False,
     )
-    t = sol.value
-    # One more flow for the closest point and its residual (not two: each flow is a
-    # whole diffrax solve in the program).
-    closest = flow(t)
-    return t, safe_norm(pose_gap(closest)), closest
+    residual = final_residual(sol, lambda t: gap(t)[0])
+    closest = final_aux(sol, gap)
+    return sol.value, safe_norm(residual), closest

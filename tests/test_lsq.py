@@ -1,7 +1,8 @@
 """Least squares through loops (jaxroll/_lsq.py): `jacobian_jvp` against plain
-autodiff of the same function and a closed form, `final_residual` against the
-residual re-evaluated at the solution, and the size of the planners' refinement
-program (one copy of the lift's loops, not one per use of the linearisation)."""
+autodiff of the same function and a closed form, `final_residual` and `final_aux`
+against the residual and aux re-evaluated at the solution, and the size of the
+planners' refinement and of the leaf search's programs (one copy of the solve's
+loops, not one per use of the linearisation or for the final point)."""
 
 import diffrax
 import equinox as eqx
@@ -14,8 +15,9 @@ from conftest import FLOAT64
 
 import jaxroll as jr
 from jaxroll._contact import Config
-from jaxroll._lsq import final_residual, jacobian_jvp
+from jaxroll._lsq import final_aux, final_residual, jacobian_jvp
 from jaxroll._plan._search import refine_polyline
+from jaxroll._reach import _leaf_search
 
 pytestmark = pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
 
@@ -112,6 +114,92 @@ def test_levenberg_marquardt_through_jacobian_jvp():
         final_residual(early, fn), residual(early.value), rtol=0, atol=1e-14
     )
     assert float(jnp.linalg.norm(final_residual(early, fn))) > 1e-6
+
+
+def _decay_with_end(x):
+    """`_decay` and an aux that depends on `x` and on the solve: (x, y(0.5), y(1))."""
+    r = _decay(x)
+    return r, jnp.concatenate([x, r + jnp.array([0.7, 0.6])])
+
+
+def test_final_aux_is_the_aux_at_the_solution():
+    # With `has_aux`, the value, the aux and both tangents are those of the plain
+    # function; LM through it finds the same zero, and `final_aux` is the aux at
+    # `sol.value` (not one accepted step behind it), at the solution and early.
+    x0 = jnp.array([1.0, 0.0])
+    fn = jacobian_jvp(_decay_with_end, x0, has_aux=True)
+    tangent = jnp.array([0.3, -1.1])
+    point = jnp.array([0.8, 0.3])
+    got = jax.jit(lambda p: jax.jvp(fn, (p,), (tangent,)))(point)
+    ref = jax.jit(lambda p: jax.jvp(_decay_with_end, (p,), (tangent,)))(point)
+    leaves = jax.tree_util.tree_leaves
+    assert len(leaves(got)) == len(leaves(ref)) == 4
+    for a, b in zip(leaves(got), leaves(ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12)
+    solve = eqx.filter_jit(
+        lambda steps: optx.least_squares(
+            lambda x, a: fn(x),
+            solver,
+            x0,
+            has_aux=True,
+            options=dict(jac="fwd"),
+            max_steps=steps,
+            throw=False,
+        )
+    )
+    plain = jax.jit(_decay_with_end)
+    for steps in (64, 3):
+        sol = solve(steps)
+        residual, aux = plain(sol.value)
+        np.testing.assert_allclose(final_aux(sol, fn), aux, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(
+            final_residual(sol, lambda x: fn(x)[0]), residual, rtol=0, atol=1e-14
+        )
+    np.testing.assert_allclose(_closed(solve(64).value), 0.0, atol=1e-10)
+
+
+def test_leaf_search_holds_one_copy_of_the_flow():
+    # The leaf search's closest point comes from the solver's state, not from one
+    # more flow: its program holds the flow's loop (in the Jacobian pass) and LM's.
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(1.0))
+    coords0 = jnp.array([0.1, 0.2, 0.0, 0.0, 0.3])
+    target = pair.pose(Config(jnp.array([0.3, 0.2, 1.0, -0.5, 0.2])), check=False)
+
+    def search(t0):
+        return _leaf_search(pair, (0, 1), 3, coords0, (0, 0), target, t0, 16)
+
+    t, res, closest = jax.jit(search)(jnp.array([0.2, -0.4]))
+
+    # The returned residual and closest point are those of the returned controls:
+    # the flow of t X1 + t X2 again here, the same 16 Tsit5 steps, outside the
+    # program, and the pose gap of its end.
+    @jax.jit
+    def flow_and_gap(t):
+        term = diffrax.ODETerm(
+            lambda s, y, args: pair.rolling_fields(Config(y), check=False)[:, :2] @ args
+        )
+        y = diffrax.diffeqsolve(
+            term,
+            diffrax.Tsit5(),
+            0.0,
+            1.0,
+            1.0 / 16,
+            coords0,
+            args=t,
+            stepsize_controller=diffrax.ConstantStepSize(),
+        ).ys[-1]
+        return y, jnp.linalg.norm((pair.pose(Config(y), check=False) - target)[:3])
+
+    loops = lambda f: jax.jit(f).lower(jnp.zeros(2)).as_text().count("stablehlo.while")
+    flow_loops, search_loops = loops(flow_and_gap), loops(search)
+    assert flow_loops >= 1
+    assert search_loops <= flow_loops + 1, (flow_loops, search_loops)
+    y, gap = flow_and_gap(t)
+    np.testing.assert_allclose(closest, y, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res, gap, rtol=1e-12, atol=1e-14)
+    assert float(res) > 0.1  # off the leaf: the search ends at a real minimum
 
 
 def test_refinement_program_holds_one_copy_of_the_lift():
