@@ -279,7 +279,20 @@ def _growth_chunk(pairs, coords, charts, depth: int, rtol: float):
         reg = _regularity(pair, Config(c, ch))
         return frame, scales, svs[-1], ranks, status, reg
 
-    return eqx.filter_vmap(one)(pairs, coords, charts)
+    # One configuration after another (`lax.map`), not `vmap`: the program is the
+    # one-configuration growth program in a loop. Measured on the 2-core CPU (ball on
+    # a ball, fresh process): the first `jr.controllability` took 2.45-2.49 s
+    # against 2.95-3.02 s with `vmap` (tracing the batched second-order jet and
+    # compiling its batched form cost ~0.5 s more), and a call 12-14 ms against
+    # 7 ms for the 256 configurations; `lax.map(batch_size=4 or 16)` compiled as
+    # slowly as `vmap`.
+    dynamic, static = eqx.partition(pairs, eqx.is_array)
+
+    def step(xs):
+        d, c, ch = xs
+        return one(eqx.combine(d, static), c, ch)
+
+    return jax.lax.map(step, (dynamic, coords, charts))
 
 
 def _strong(x):
@@ -434,10 +447,11 @@ def controllability(
     configurations (docs/math.md section 4).
 
     Samples `num_samples` configurations in every pair of charts of the two bodies
-    (`jr.sample_configs` with `seed`, `margin`, `extent`), evaluates the growth vector at all of them in one batched,
-    jitted call, skips samples near a chart singularity (`normal_scale <
-    singular_margin`) or invalid ones, and classifies the ranks (see
-    `jr.ControllabilityReport`). Works for the disk (dim P = 4).
+    (`jr.sample_configs` with `seed`, `margin`, `extent`), evaluates the growth
+    vector at all of them with one compiled program (chunks of 256), skips samples
+    near a chart singularity (`normal_scale < singular_margin`) or invalid ones,
+    and classifies the ranks (see `jr.ControllabilityReport`). Works for the disk
+    (dim P = 4).
     `progress_meter` (a diffrax progress meter, default none) counts the sampled
     configurations evaluated.
 
