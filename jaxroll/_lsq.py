@@ -10,12 +10,10 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 
-def jacobian_jvp(
-    fn: Callable[[Array], Any], x: Array, *, has_aux: bool = False
-) -> Callable[[Array], Any]:
-    """`fn` (a 1-d array to an array) with a JVP rule that builds the whole Jacobian
-    by forward mode together with the value (`jax.jacfwd`) and applies it to the
-    tangent.
+def jacobian_jvp(fn: Callable[[Array], Any], x: Array) -> Callable[[Array], Any]:
+    """`fn` (a 1-d array to an array, or to a tuple of arrays) with a JVP rule that
+    builds the whole Jacobian by forward mode together with the value
+    (`jax.jacfwd`) and applies it to the tangent.
 
     For `optx.least_squares(..., options=dict(jac="fwd"))` around a residual with a
     loop in it (a diffrax lift). The solver linearises the residual with
@@ -29,14 +27,13 @@ def jacobian_jvp(
     constant of the rule: this is for a solver's own linearisation, not for
     differentiating through the solve).
 
+    A tuple `(value, aux)` serves `optx.least_squares(..., has_aux=True)` and
+    `final_aux` (aux e.g. the end state of the solve inside the residual): the same
+    forward pass differentiates both, so the aux's tangent is its true JVP too.
+
     `x` is an example input (its shape and dtype): `fn` and its Jacobian are traced
     once, here (`eqx.filter_closure_convert`), not once per use: optimistix traces
-    the residual several times (its structure, `init`, the loop's body).
-
-    `has_aux=True`: `fn` returns `(value, aux)` (aux an array, e.g. the end state of
-    the solve inside the residual, for `optx.least_squares(..., has_aux=True)` and
-    `final_aux`), and so does the result; the same forward pass differentiates
-    both, so the aux's tangent is its true JVP too."""
+    the residual several times (its structure, `init`, the loop's body)."""
     jac_fn = eqx.filter_closure_convert(
         jax.jacfwd(lambda x: _twice(fn(x)), has_aux=True), x
     )

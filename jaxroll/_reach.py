@@ -233,7 +233,7 @@ def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
     # read from the solver's state at the solution (`final_residual`,
     # `final_aux`) instead of flowing once more (each flow is a whole diffrax
     # solve in the program).
-    gap = jacobian_jvp(gap_and_end, t0, has_aux=True)
+    gap = jacobian_jvp(gap_and_end, t0)
     sol = optx.least_squares(
         lambda t, args: gap(t),
         optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),

@@ -127,7 +127,7 @@ def test_final_aux_is_the_aux_at_the_solution():
     # function; LM through it finds the same zero, and `final_aux` is the aux at
     # `sol.value` (not one accepted step behind it), at the solution and early.
     x0 = jnp.array([1.0, 0.0])
-    fn = jacobian_jvp(_decay_with_end, x0, has_aux=True)
+    fn = jacobian_jvp(_decay_with_end, x0)
     tangent = jnp.array([0.3, -1.1])
     point = jnp.array([0.8, 0.3])
     got = jax.jit(lambda p: jax.jvp(fn, (p,), (tangent,)))(point)
