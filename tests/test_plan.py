@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import jaxroll as jr
 from jaxroll._plan import _ball as B
@@ -73,6 +74,31 @@ def test_holonomy_family_matches_lift():
         assert np.allclose(np.asarray(end.coords[:4]), 0.0, atol=1e-9)
         dpsi = float(jr._misc.wrap_angle(end.psi - p0.psi))
         assert abs(dpsi - h) < 1e-9
+
+
+def test_aimed_rotations_are_the_products_of_their_segments():
+    # The rotations that aiming carries along (a conjugation by the aiming turn)
+    # equal the products of the aimed polygons' own segment rotations.
+    rng = np.random.default_rng(3)
+    radius = jnp.asarray(1.3)
+    R = jnp.asarray(Rotation.random(random_state=4).as_matrix())
+    start = jnp.array([0.4, -0.2])
+    polygon = jnp.asarray(np.concatenate([np.zeros((1, 2)), rng.normal(size=(4, 2))]))
+    # a reachable target: where the polygon turned by 0.7 about its start takes
+    # the contact point
+    c, s = np.cos(0.7), np.sin(0.7)
+    turned = polygon @ jnp.array([[c, s], [-s, c]]) + start[None, :]
+    target = B.contact_body_point(B.roll_polygon(R, turned, radius))
+    P, M = jax.jit(B.aim_with_rotation)(R, polygon, target, radius, start)
+    np.testing.assert_allclose(M @ R, B.roll_polygon(R, P, radius), atol=1e-14)
+    np.testing.assert_allclose(P[0], start, atol=1e-15)
+    np.testing.assert_allclose(
+        B.contact_body_point(M @ R), target, atol=1e-13
+    )  # the aim is met
+    for x in (0.3, -1.1, B.HALF_PI):
+        loop, M = jax.jit(B.step3_loop_with_rotation)(R, jnp.asarray(x), radius, start)
+        np.testing.assert_allclose(M @ R, B.roll_polygon(R, loop, radius), atol=1e-14)
+        np.testing.assert_allclose(loop[-1], start, atol=1e-13)  # closed in the plane
 
 
 def test_holonomy_family_is_increasing_from_minus_pi_to_pi():

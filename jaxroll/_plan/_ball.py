@@ -128,21 +128,54 @@ def contact_body_point(R: Array) -> Array:
     return -R[2]  # R^T (0, 0, -1)
 
 
+def polygon_rotation(vertices: Array, radius: Array) -> Array:
+    """The rotation `M` of rolling along the plane polyline `vertices` (V, 2):
+    `roll_polygon(R, vertices) = M R` for every `R`, wherever the polyline starts
+    (only its segments enter)."""
+    return roll_polygon(jnp.eye(3, dtype=vertices.dtype), vertices, radius)
+
+
 def aim_polygon(
     R: Array, polygon: Array, target: Array, radius: Array, start: Array
 ) -> Array:
     """Rotate `polygon` (starting at the origin) about its start and translate it to
     `start` so that rolling along it takes the contact point (unit body vector) to
-    `target`, which must be at the polygon's arc distance from the current point.
+    `target`, which must be at the polygon's arc distance from the current point
+    (`aim_with_rotation` without the rotation)."""
+    return aim_with_rotation(R, polygon, target, radius, start)[0]
 
-    Rotating a plane path by beta about the contact point conjugates its rotation by
-    Rz(beta), so the world direction of the new contact point turns by beta."""
-    w0 = contact_body_point(roll_polygon(jnp.eye(3, dtype=R.dtype), polygon, radius))
+
+def aim_with_rotation(
+    R: Array,
+    polygon: Array,
+    target: Array,
+    radius: Array,
+    start: Array,
+    rotation: Array | None = None,
+) -> tuple[Array, Array]:
+    """`aim_polygon` and the aimed polygon's rotation `M` (`roll_polygon(R, P) =
+    M R`), from the polygon's own rotation `rotation` (`polygon_rotation`, computed
+    when None).
+
+    Rotating a plane path by beta about the contact point turns each segment's
+    axis `e_z x d` by `Rz(beta)`, which conjugates its rotation: `M = Rz(beta) M0
+    Rz(beta)^T`, so the world direction of the new contact point turns by beta and
+    the aimed polygon needs no product of its own."""
+    M0 = polygon_rotation(polygon, radius) if rotation is None else rotation
+    w0 = contact_body_point(M0)
     t = mv(R, target)
     beta = jnp.arctan2(t[1], t[0]) - jnp.arctan2(w0[1], w0[0])
     c, s = jnp.cos(beta), jnp.sin(beta)
     rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
-    return mm(polygon, rot.T) + start[None, :]
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    rz = jnp.stack(
+        [
+            jnp.stack([c, -s, zero]),
+            jnp.stack([s, c, zero]),
+            jnp.stack([zero, zero, one]),
+        ]
+    )
+    return mm(polygon, rot.T) + start[None, :], mm(mm(rz, M0), rz.T)
 
 
 def toward(b: Array, bf: Array, angle: Array) -> Array:
@@ -172,9 +205,7 @@ def loop_holonomy_x(x: Array, radius: Array) -> Array:
     """`loop_holonomy` in the polygon's signed parameter `x` (`s = sign(x)
     step2b_l(|x|)`), in closed form (no root find): odd and increasing in `x`."""
     R0 = jnp.eye(3, dtype=x.dtype)
-    verts = step3_loop_x(R0, x, radius, jnp.zeros(2, x.dtype))
-    R2 = roll_polygon(R0, verts, radius)
-    M = mm(R2, R0.T)
+    _, M = step3_loop_with_rotation(R0, x, radius, jnp.zeros(2, x.dtype))
     return -jnp.arctan2(M[1, 0], M[0, 0])
 
 
@@ -190,13 +221,20 @@ def step3_loop(R: Array, l: Array, sign: Array, radius: ArrayLike, start: Array)
 def step3_loop_x(R: Array, x: Array, radius: ArrayLike, start: Array):
     """`step3_loop` from the signed polygon parameter `x` (`|x|` the Step 2B
     parameter, mirrored when `x < 0`). Shape (9, 2)."""
+    return step3_loop_with_rotation(R, x, radius, start)[0]
+
+
+def step3_loop_with_rotation(R: Array, x: Array, radius: ArrayLike, start: Array):
+    """`step3_loop_x` and the loop's rotation `M` (`roll_polygon(R, loop) = M R`):
+    one polygon's product of rotations serves both of its halves
+    (`aim_with_rotation`). Shapes (9, 2) and (3, 3)."""
     P = polygon_from_x(jnp.abs(x), radius)
     P = P * jnp.stack([jnp.ones_like(x), jnp.where(x < 0, -1.0, 1.0)])[None, :]
+    MP = polygon_rotation(P, radius)
     b0 = contact_body_point(R)
     first = P + start[None, :]
-    R1 = roll_polygon(R, first, radius)
-    second = aim_polygon(R1, P, b0, radius, start)
-    return jnp.concatenate([first, second[1:]], axis=0)
+    second, M2 = aim_with_rotation(mm(MP, R), P, b0, radius, start, MP)
+    return jnp.concatenate([first, second[1:]], axis=0), mm(M2, MP)
 
 
 def config_from_orientation(pair, R: Array, centre_xy: Array, chart_hint=None):

@@ -100,16 +100,19 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     bf = sphere.embed(pf.u1, pf.chart1)
     bf = bf / safe_norm(bf)
     # (x = pi/2 is the square: no root find)
+    # Each polygon's rotation comes with its aiming (`B.aim_with_rotation`): one
+    # product of rotations per polygon shape in the program, not one per use.
     square = B.polygon_from_x(jnp.asarray(B.HALF_PI, dtype), radius)
+    square_rotation = B.polygon_rotation(square, radius)
 
     def lemma_square(R, _):
         bc = B.contact_body_point(R)
         d = jnp.arccos(jnp.clip(B.dot(bc, bf), -1.0, 1.0))
         use = d >= B.HALF_PI
         target = B.toward(bc, bf, jnp.asarray(B.HALF_PI, dtype))
-        P = B.aim_polygon(R, square, target, radius, b)
+        P, M = B.aim_with_rotation(R, square, target, radius, b, square_rotation)
         P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
-        R = jnp.where(use, B.roll_polygon(R, P, radius), R)
+        R = jnp.where(use, B.mm(M, R), R)
         return R, P
 
     # At most two squares (the contact point is at most pi from u1^f): one scan
@@ -119,19 +122,19 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     bc = B.contact_body_point(R)
     l = jnp.arccos(jnp.clip(B.dot(bc, bf), -1.0, 1.0))
     use = l > (1e-13 if dtype == jnp.float64 else 1e-6)
-    P = B.aim_polygon(R, B.step2b_polygon(l, radius), bf, radius, b)
+    P, M = B.aim_with_rotation(R, B.step2b_polygon(l, radius), bf, radius, b)
     P = jnp.where(use, P, jnp.broadcast_to(b[None, :], P.shape))
-    R = jnp.where(use, B.roll_polygon(R, P, radius), R)
+    R = jnp.where(use, B.mm(M, R), R)
     polys.append(P)
 
     # Step 3: a loop with closed plane and ball traces whose holonomy is the rest.
     psi = _psi_in_chart(sphere, R, pf.u1, pf.chart1)
     delta = wrap_angle(pf.psi - psi)
     x3 = holonomy_search_x(delta, radius)
-    loop = B.step3_loop_x(R, x3, radius, b)
+    loop, M = B.step3_loop_with_rotation(R, x3, radius, b)
     use = jnp.abs(delta) > (1e-14 if dtype == jnp.float64 else 1e-6)
     loop = jnp.where(use, loop, jnp.broadcast_to(b[None, :], loop.shape))
-    R = jnp.where(use, B.roll_polygon(R, loop, radius), R)
+    R = jnp.where(use, B.mm(M, R), R)
 
     vertices = jnp.concatenate([step1] + [P[1:] for P in polys] + [loop[1:]], axis=0)
     coords, charts = B.config_from_orientation(pair, R, b)
