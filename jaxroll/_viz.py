@@ -14,6 +14,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+import equinox as eqx
+import jax
 import numpy as np
 
 from ._custom_types import ArrayLikeOrSequence
@@ -84,20 +86,36 @@ def _curve_samples(curve, n: int = 200) -> np.ndarray:
     vertices = getattr(curve, "vertices", None)
     if vertices is not None:
         return np.asarray(vertices, dtype=float)
-    import jax
-    import jax.numpy as jnp
+    return np.asarray(_curve_points(curve, np.linspace(0.0, 1.0, n)), dtype=float)
 
-    ts = jnp.linspace(0.0, 1.0, n)
-    return np.asarray(jax.vmap(curve)(ts), dtype=float)
+
+# The pictures' few evaluations of jaxroll functions, each one compiled program
+# (loaded from JAX's persistent cache when it is on) instead of eager `vmap`s whose
+# every primitive is dispatched and compiled on its own: `jaxroll demo` ran ~70 of
+# those per picture.
+@eqx.filter_jit
+def _curve_points(curve, ts):
+    return jax.vmap(curve)(ts)
+
+
+def _embed_points(surface, qs: np.ndarray, charts) -> np.ndarray:
+    """`surface.embed` at the rows of `qs` (N, 2) in `charts` (an int or (N,))."""
+    qs = np.asarray(qs)
+    charts = np.broadcast_to(np.asarray(charts, np.int32), qs.shape[:1])
+    return np.asarray(_embed_rows(surface, qs, charts))
+
+
+@eqx.filter_jit
+def _embed_rows(surface, qs, charts):
+    if surface.num_charts == 1:
+        return jax.vmap(lambda q: surface.embed(q, 0))(qs)
+    return jax.vmap(surface.embed)(qs, charts)
 
 
 def _surface_length(surface, chart, pts: np.ndarray) -> float:
     """Arc length of a chart-coordinate polyline on `surface` (through R^3)."""
     if surface is None:
         return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
-    import jax
-    import jax.numpy as jnp
-
     if len(pts) < 2:
         return 0.0
     # Refine the samples so that the chord lengths in R^3 approximate the arc.
@@ -105,7 +123,7 @@ def _surface_length(surface, chart, pts: np.ndarray) -> float:
     k = np.minimum((t * (len(pts) - 1)).astype(int), len(pts) - 2)
     s = t * (len(pts) - 1) - k
     fine = pts[k] + s[:, None] * (pts[k + 1] - pts[k])
-    xyz = np.asarray(jax.vmap(lambda q: surface.embed(q, chart))(jnp.asarray(fine)))
+    xyz = _embed_points(surface, fine, chart)
     return float(np.sum(np.linalg.norm(np.diff(xyz, axis=0), axis=1)))
 
 
@@ -287,22 +305,12 @@ def _body(pair, body: str):
 
 def _contact_points(surface, qs: np.ndarray, charts: np.ndarray) -> np.ndarray:
     """Points `f_chart(q)` in R^3 for rows of `qs` (N, 2) in `charts` (N,)."""
-    import jax
-    import jax.numpy as jnp
-
-    qs = jnp.asarray(qs)
-    if surface.num_charts == 1:
-        return np.asarray(jax.vmap(lambda q: surface.embed(q, 0))(qs))
-    cs = jnp.asarray(charts, dtype=jnp.int32)
-    return np.asarray(jax.vmap(surface.embed)(qs, cs))
+    return _embed_points(surface, qs, charts)
 
 
 def _mesh(surface, n: int = 41, box=None):
     """`(X, Y, Z)` of chart 0 on a grid inside its domain (clipped to `box` =
     ((ulo, vlo), (uhi, vhi)) where the domain is unbounded)."""
-    import jax
-    import jax.numpy as jnp
-
     (ulo, vlo), (uhi, vhi) = surface.domain(0)
     if box is not None:
         (bul, bvl), (buh, bvh) = box
@@ -314,13 +322,15 @@ def _mesh(surface, n: int = 41, box=None):
     us = np.linspace(ulo + eps_u, uhi - eps_u, n)
     vs = np.linspace(vlo + eps_v, vhi - eps_v, n)
     U, V = np.meshgrid(us, vs, indexing="ij")
-    q = jnp.asarray(np.stack([U.ravel(), V.ravel()], -1))
-    xyz = np.asarray(jax.vmap(lambda q: surface.embed(q, 0))(q)).reshape(n, n, 3)
+    q = np.stack([U.ravel(), V.ravel()], -1)
+    xyz = _embed_points(surface, q, 0).reshape(n, n, 3)
     return xyz[..., 0], xyz[..., 1], xyz[..., 2]
 
 
 def _is_flat(surface) -> bool:
-    return type(surface).__name__ == "Plane"
+    # the capability (`AbstractSurface.flat`), not the class: a user's flat
+    # surface is drawn as the plane too
+    return bool(surface.flat)
 
 
 def _set_equal_3d(ax, pts: np.ndarray) -> None:

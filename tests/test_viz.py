@@ -183,3 +183,23 @@ def test_batched_trajectory_is_refused(plan):
         viz.plane_trace(batched)
     with pytest.raises(TypeError, match="jr.Plan or a jr.Trajectory"):
         viz.plane_trace(3)
+
+
+def test_embedded_points_match_the_charts_closed_forms():
+    # The pictures' points on a body (one compiled program per call): both charts
+    # of a sphere of radius 2 in one call, against the docstring's formulas.
+    from jaxroll._viz import _embed_points
+
+    rng = np.random.default_rng(5)
+    qs = rng.uniform([-1.4, -3.0], [1.4, 3.0], (7, 2))
+    charts = np.array([0, 1, 1, 0, 1, 0, 0])
+    u, v = qs[:, 0], qs[:, 1]
+    chart0 = 2 * np.stack([np.cos(u) * np.cos(v), -np.cos(u) * np.sin(v), np.sin(u)], 1)
+    chart1 = 2 * np.stack([-np.cos(u) * np.cos(v), np.sin(u), np.cos(u) * np.sin(v)], 1)
+    want = np.where(charts[:, None] == 0, chart0, chart1)
+    got = _embed_points(jr.Sphere(2.0), qs, charts)
+    np.testing.assert_allclose(
+        got, want, atol=1e-6 if got.dtype == np.float32 else 1e-14
+    )
+    plane = _embed_points(jr.Plane(), qs, 0)
+    np.testing.assert_allclose(plane, np.concatenate([qs, np.zeros((7, 1))], 1))
