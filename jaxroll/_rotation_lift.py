@@ -218,11 +218,20 @@ def _keep_or_move(surface, point, chart, margin):
     (the general lift's chart rule, `jaxroll._lift._Problem.switch`)."""
     if surface.num_charts == 1:
         return surface.inverse(point, 0), jnp.zeros((), jnp.int32)
-    q = surface.inverse(point, chart)
-    e = surface.edge_distance(q, chart)
-    best, qb = surface.best_chart(q, chart)
-    ok = (e < margin) & (best != chart) & (surface.edge_distance(qb, best) > e)
-    return jnp.where(ok, qb, q), jnp.where(ok, best, chart).astype(jnp.int32)
+    # The point in every chart once (what `surface.best_chart` computes, here from
+    # the point itself rather than from its coordinates in `chart`).
+    qs = jnp.stack([surface.inverse(point, i) for i in range(surface.num_charts)])
+    dists = jnp.stack(
+        [surface.edge_distance(qs[i], i) for i in range(surface.num_charts)]
+    )
+    chart = jnp.asarray(chart, jnp.int32)
+    valid = (chart >= 0) & (chart < surface.num_charts)
+    i = jnp.clip(chart, 0, surface.num_charts - 1)
+    # an index outside the atlas has an empty domain (as `edge_distance` says)
+    e = jnp.where(valid, dists[i], -jnp.inf)
+    best = jnp.argmax(dists).astype(jnp.int32)
+    ok = (e < margin) & (best != chart) & (dists[best] > e)
+    return jnp.where(ok, qs[best], qs[i]), jnp.where(ok, best, chart)
 
 
 def _trajectory_rows(rolling: _Rolling, p0: Config, rows, margin: float):
