@@ -118,7 +118,7 @@ def test_holonomy_family_is_increasing_from_minus_pi_to_pi():
 
 
 def test_holonomy_search_hits_targets():
-    deltas = jnp.array([1e-10, 0.3, -1.0, 2.5, -3.1, np.pi - 1e-9, -np.pi])
+    deltas = jnp.array([1e-10, 0.3, -1.0, 2.5, -3.1, np.pi - 1e-9, -np.pi, 4.0, -7.0])
 
     @jax.jit
     def residual(delta):

@@ -44,7 +44,8 @@ def holonomy_search(delta: Array, radius: Array) -> Array:
 
 def holonomy_search_x(delta: Array, radius: Array) -> Array:
     """`holonomy_search` in the polygon's signed parameter `x` (`B.loop_holonomy_x`,
-    the same loops), for `delta` in [-pi, pi]. Returns `x` in [-pi/2, pi/2].
+    the same loops), for any `delta` (taken modulo 2 pi, into [-pi, pi)). Returns
+    `x` in [-pi/2, pi/2].
 
     The family's holonomy is explicit in `x`, odd and strictly increasing from -pi
     at `x = -pi/2` to pi at `x = pi/2` (tests/test_plan.py checks it on a fine
@@ -59,6 +60,7 @@ def holonomy_search_x(delta: Array, radius: Array) -> Array:
     plan program out of JAX's persistent cache); the plan's pose check catches a
     bad root."""
     tol = 1e-15 if delta.dtype == jnp.float64 else 1e-6
+    delta = wrap_angle(delta)
 
     def fn(x, args):
         return B.loop_holonomy_x(x, radius) - delta
