@@ -218,12 +218,9 @@ def _keep_or_move(surface, point, chart, margin):
     (the general lift's chart rule, `jaxroll._lift._Problem.switch`)."""
     if surface.num_charts == 1:
         return surface.inverse(point, 0), jnp.zeros((), jnp.int32)
-    # The point in every chart once (what `surface.best_chart` computes, here from
-    # the point itself rather than from its coordinates in `chart`).
-    qs = jnp.stack([surface.inverse(point, i) for i in range(surface.num_charts)])
-    dists = jnp.stack(
-        [surface.edge_distance(qs[i], i) for i in range(surface.num_charts)]
-    )
+    # The point in every chart once, from the point itself (`best_chart` would
+    # first take it to chart coordinates and back).
+    qs, dists = surface.every_chart(point)
     chart = jnp.asarray(chart, jnp.int32)
     valid = (chart >= 0) & (chart < surface.num_charts)
     i = jnp.clip(chart, 0, surface.num_charts - 1)

@@ -332,13 +332,21 @@ class AbstractSurface(eqx.Module):
         q = _check_q(q)
         if self.num_charts == 1:
             return jnp.asarray(0, jnp.int32), q
-        point = self.embed(q, chart)
+        qs, dists = self.every_chart(self.embed(q, chart))
+        best = jnp.argmax(dists).astype(jnp.int32)
+        return best, qs[best]
+
+    def every_chart(self, point: Point) -> tuple[Array, Array]:
+        """The point's coordinates in every chart of the atlas and their signed
+        distances to each chart's edge (`inverse`, `edge_distance`): `(qs, dists)`,
+        shapes (num_charts, 2) and (num_charts,). What `best_chart` picks from; a
+        caller that holds the point in R^3 starts here."""
+        point = _check_point(point)
         qs = jnp.stack([self.inverse(point, i) for i in range(self.num_charts)])
         dists = jnp.stack(
             [self.edge_distance(qs[i], i) for i in range(self.num_charts)]
         )
-        best = jnp.argmax(dists).astype(jnp.int32)
-        return best, qs[best]
+        return qs, dists
 
 
 def _static_chart(chart: ChartIndex) -> int | None:

@@ -219,6 +219,24 @@ def test_best_chart_sphere():
     np.testing.assert_allclose(qb, [4.0, 5.0])
 
 
+def test_every_chart_sphere_closed_form():
+    # A point x on the unit sphere has chart-1 coordinates u' = arcsin(x_1),
+    # v' = atan2(x_2, -x_0), from chart 1's (-cos u' cos v', sin u', cos u' sin v');
+    # edge distances are min(pi/2 - |u|, pi - |v|).
+    s = jr.Sphere(2.0)
+    u, v = 0.4, -2.5
+    x = np.array([np.cos(u) * np.cos(v), -np.cos(u) * np.sin(v), np.sin(u)])
+    u1 = np.arcsin(x[1])
+    v1 = np.arctan2(x[2], -x[0])
+    qs, dists = jax.jit(lambda p: s.every_chart(p))(jnp.asarray(2.0 * x))
+    np.testing.assert_allclose(qs, [[u, v], [u1, v1]], atol=TOL)
+    want = [min(PI / 2 - abs(a), PI - abs(b)) for a, b in ((u, v), (u1, v1))]
+    np.testing.assert_allclose(dists, want, atol=TOL)
+    best, qb = s.best_chart(jnp.array([u, v]), 0)
+    assert int(best) == int(np.argmax(want))
+    np.testing.assert_allclose(qb, qs[int(best)], atol=TOL)
+
+
 def test_torus_atlas_covers_the_torus():
     """Every point of the torus is at least pi/4 inside some chart (charts 0 and 1
     alone left (pi, 0) and (0, pi) of chart 0 uncovered)."""
