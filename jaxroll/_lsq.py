@@ -64,13 +64,7 @@ def final_residual(sol, residual: Callable[[Array], Array]) -> Array:
     for the last accepted point (optimistix >= 0.0.10), else `residual(sol.value)`
     (another copy of the residual's program)."""
     f_info = getattr(sol.state, "f_info", None)
-    value = getattr(f_info, "residual", None)
-    if (
-        isinstance(value, jax.Array)
-        and value.shape == jax.eval_shape(residual, sol.value).shape
-    ):
-        return value
-    return residual(sol.value)
+    return _from_state(getattr(f_info, "residual", None), residual, sol.value)
 
 
 def final_aux(sol, fn: Callable[[Array], tuple[Array, Any]]) -> Any:
@@ -82,16 +76,24 @@ def final_aux(sol, fn: Callable[[Array], tuple[Array, Any]]) -> Any:
     the previous state's aux, one accepted step behind `sol.value`. Pass `fn` as
     the `jacobian_jvp` wrapper, whose shapes are known without tracing the solve
     inside it again."""
-    aux = getattr(sol.state, "aux", None)
-    expected = jax.eval_shape(lambda y: fn(y)[1], sol.value)
-    same = jax.tree_util.tree_structure(aux) == jax.tree_util.tree_structure(
-        expected
-    ) and all(
-        isinstance(a, jax.Array) and a.shape == e.shape and a.dtype == e.dtype
-        for a, e in zip(
-            jax.tree_util.tree_leaves(aux),
-            jax.tree_util.tree_leaves(expected),
-            strict=True,
+    return _from_state(getattr(sol.state, "aux", None), lambda y: fn(y)[1], sol.value)
+
+
+def _from_state(stored: Any, fn: Callable[[Array], Any], y: Array) -> Any:
+    """`stored` if it has the structure, shapes and dtypes of `fn(y)`, else
+    `fn(y)`."""
+    expected = jax.eval_shape(fn, y)
+    leaves, want = (
+        jax.tree_util.tree_leaves(stored),
+        jax.tree_util.tree_leaves(expected),
+    )
+    same = (
+        stored is not None
+        and jax.tree_util.tree_structure(stored)
+        == jax.tree_util.tree_structure(expected)
+        and all(
+            isinstance(a, jax.Array) and a.shape == e.shape and a.dtype == e.dtype
+            for a, e in zip(leaves, want, strict=True)
         )
     )
-    return aux if same else fn(sol.value)[1]
+    return stored if same else fn(y)

@@ -135,16 +135,6 @@ def polygon_rotation(vertices: Array, radius: Array) -> Array:
     return roll_polygon(jnp.eye(3, dtype=vertices.dtype), vertices, radius)
 
 
-def aim_polygon(
-    R: Array, polygon: Array, target: Array, radius: Array, start: Array
-) -> Array:
-    """Rotate `polygon` (starting at the origin) about its start and translate it to
-    `start` so that rolling along it takes the contact point (unit body vector) to
-    `target`, which must be at the polygon's arc distance from the current point
-    (`aim_with_rotation` without the rotation)."""
-    return aim_with_rotation(R, polygon, target, radius, start)[0]
-
-
 def aim_with_rotation(
     R: Array,
     polygon: Array,
@@ -153,9 +143,12 @@ def aim_with_rotation(
     start: Array,
     rotation: Array | None = None,
 ) -> tuple[Array, Array]:
-    """`aim_polygon` and the aimed polygon's rotation `M` (`roll_polygon(R, P) =
-    M R`), from the polygon's own rotation `rotation` (`polygon_rotation`, computed
-    when None).
+    """Rotate `polygon` (starting at the origin) about its start and translate it to
+    `start` so that rolling along it takes the contact point (unit body vector) to
+    `target`, which must be at the polygon's arc distance from the current point.
+    Returns the aimed polygon and its rotation `M` (`roll_polygon(R, P) = M R`),
+    from the polygon's own rotation `rotation` (`polygon_rotation`, computed when
+    None).
 
     Rotating a plane path by beta about the contact point turns each segment's
     axis `e_z x d` by `Rz(beta)`, which conjugates its rotation: `M = Rz(beta) M0
