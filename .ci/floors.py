@@ -16,10 +16,14 @@ def floors() -> list[str]:
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     out = []
     for dep in deps["dependencies"]:
-        m = re.fullmatch(r"([A-Za-z0-9_.-]+)\s*>=\s*([0-9][0-9A-Za-z.]*)", dep.strip())
+        # `name>=X`, optionally followed by exclusions `,!=Y` (which the floor obeys)
+        m = re.fullmatch(
+            r"([A-Za-z0-9_.-]+)\s*>=\s*([0-9][0-9A-Za-z.]*)((?:\s*,\s*!=\s*[0-9][0-9A-Za-z.]*)*)",
+            dep.strip(),
+        )
         if m is None:
             sys.exit(f"floors.py: {dep!r} has no plain `>=` floor")
-        name, version = m.groups()
+        name, version, _excluded = m.groups()
         out.append(f"{name}=={version}")
         if name == "jax":
             out.append(f"jaxlib=={version}")
