@@ -453,7 +453,8 @@ def time_series(plan, pair=None, *, axes=None, path=None):
     """
     plt = _pyplot()
     traj, segments = _split(plan)
-    if axes is None:
+    own = axes is None
+    if own:
         fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.5), sharex=True)
     else:
         fig = axes[0].figure
@@ -482,7 +483,8 @@ def time_series(plan, pair=None, *, axes=None, path=None):
         ax.grid(True, alpha=0.3)
     _legend_unique(ax_in, fontsize=8, loc="best", ncol=3)
     ax_psi.set_title("contact angle and rolling inputs", fontsize=10)
-    fig.tight_layout()
+    if own:  # a figure of the caller's is laid out by the caller (plan_figure)
+        fig.tight_layout()
     _save(fig, path)
     return fig
 
