@@ -19,7 +19,7 @@ from ._checks import (
     pose_check as pose_check,
 )
 from ._contact import Config as Config, ContactPair as ContactPair, Disk as Disk
-from ._forms import Geometry as Geometry, PointFrame as PointFrame
+from ._forms import Forms as Forms, Geometry as Geometry, PointFrame as PointFrame
 from ._geometry import geometry as geometry
 from ._holonomy import (
     HolonomyReport as HolonomyReport,

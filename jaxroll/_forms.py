@@ -99,6 +99,20 @@ class Geometry(_AbstractFramed):
         return 0.5 * (self.curvature[..., 0, 0] + self.curvature[..., 1, 1])
 
 
+class Forms(eqx.Module):
+    """The metric, curvature and torsion forms of a surface at a point of one chart
+    (docs/math.md section 1), without the frame: all that the rolling equations
+    (Montana's equations, the rolling fields, lifts) read of a surface.
+
+    Fields (shapes for one point): `metric` (2, 2), `curvature` (2, 2), `torsion`
+    (2,), as in `jr.Geometry`. Made by `surface.forms(q, chart)`.
+    """
+
+    metric: Array
+    curvature: Array
+    torsion: Array
+
+
 def autodiff_jet(f: Callable, q: Coords) -> tuple[Point, Array, Array]:
     """`(f, J, H)` of `f: R^2 -> R^3` at `q` from one nested forward pass: the point
     (3,), `J = [f_u f_v]` (3, 2) and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2)."""

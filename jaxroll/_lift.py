@@ -163,8 +163,8 @@ class _Problem(eqx.Module):
         velocity on the curve's body)."""
         q_o, psi, _, d_o, d_c = self.split(y)
         q_c, dq_c = self.curve_velocity(t, d_c)
-        g_c = self.surf_c.local_geometry(q_c, d_c)
-        g_o = self.surf_o.local_geometry(q_o, d_o)
+        g_c = self.surf_c.forms(q_c, d_c)
+        g_o = self.surf_o.forms(q_o, d_o)
         Mc, Tc, Mo, To = g_c.metric, g_c.torsion, g_o.metric, g_o.torsion
         # 2x2 products unrolled (`_mv`): under `vmap` a batched `dot` of 2x2 blocks is
         # a kernel of its own, and this runs once per Runge-Kutta stage.
@@ -278,8 +278,8 @@ class _Problem(eqx.Module):
         _, _, _, w = self.rates(t, y)
         R = rot_psi(p.psi)
         m1du1 = w if self.cb == 0 else R @ w
-        K1 = self.pair.obj1.local_geometry(p.u1, p.chart1).curvature
-        K2 = self.pair.obj2.local_geometry(p.u2, p.chart2).curvature
+        K1 = self.pair.obj1.forms(p.u1, p.chart1).curvature
+        K2 = self.pair.obj2.forms(p.u2, p.chart2).curvature
         krel = K1 + R @ K2 @ R
         omega = -j2(krel.dtype) @ (krel @ m1du1)
         bad = lambda x: jnp.where(finite, x, jnp.inf)

@@ -23,6 +23,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._custom_types import ChartIndex, Coords, Point
 from ._forms import (
+    Forms,
     Geometry,
     PointFrame,
     autodiff_jacobian,
@@ -137,9 +138,12 @@ class AbstractSurface(eqx.Module):
       from first derivatives only (default: two jvps of `_embed`);
     - `_geometry(q, i)`: a `jr.Geometry`, the frame and forms (default: the formulas
       of docs/math.md section 1 applied to `_jet`);
+    - `_forms(q, i)`: a `jr.Forms`, the metric, curvature and torsion alone, what
+      the rolling equations read (default: those of `_geometry`);
     - `inverse(point, chart)` with a closed form (default: Gauss-Newton).
 
-    The public methods (`embed`, `jet`, `frame`, `local_geometry`, `inverse`) take
+    The public methods (`embed`, `jet`, `frame`, `local_geometry`, `forms`,
+    `inverse`) take
     `(q, chart)` with a Python int chart (calls the hook for that chart) or a traced
     integer (`lax.switch` over the atlas), through one dispatch (`_chart_switch`).
     Lifts, brackets, poses and planners read geometry only through them, so a
@@ -227,8 +231,18 @@ class AbstractSurface(eqx.Module):
         val, jac, hess = self._jet(q, i)
         return forms_from_jet(val, jac, hess, float(self.orientation(i)))
 
+    def _forms(self, q: Coords, i: int) -> Forms:
+        """Metric, curvature and torsion of chart `i` at `q`, the forms Montana's
+        equations read. Default: those of `_geometry`. A closed form (the sphere, the
+        plane) leaves out the frame and the point, which the rolling fields do not
+        read but whose derivatives nested jvps (Lie brackets, lifts under
+        differentiation) would otherwise trace. An override must agree with
+        `_geometry` (tests check every built-in)."""
+        g = self._geometry(q, i)
+        return Forms(metric=g.metric, curvature=g.curvature, torsion=g.torsion)
+
     def _uses_default(self, hook: str) -> bool:
-        """Whether `hook` (`"_frame"` or `"_geometry"`) is the generic default in
+        """Whether `hook` (`"_frame"`, `"_geometry"` or `"_forms"`) is the generic default in
         every chart (static). The defaults' formulas do not depend on the chart, so
         with a traced chart only the chart's derivatives need the switch."""
         return getattr(type(self), hook) is getattr(AbstractSurface, hook)
@@ -278,6 +292,18 @@ class AbstractSurface(eqx.Module):
             sign = self.orientation_sign(chart, q.dtype)
             return forms_from_jet(val, jac, hess, sign)
         return _chart_switch(self, chart, self._geometry, q)
+
+    def forms(self, q: Coords, chart: ChartIndex = 0) -> Forms:
+        """The `jr.Forms` (metric, curvature, torsion; docs/math.md section 1) at `q`
+        in `chart`: the fields of `local_geometry` that the rolling equations read,
+        from the surface's `_forms` hook (closed form on the sphere and the plane).
+        No value checks."""
+        _check_chart(self, chart)
+        q = _check_q(q)
+        if self._uses_default("_forms"):
+            g = self.local_geometry(q, chart)
+            return Forms(metric=g.metric, curvature=g.curvature, torsion=g.torsion)
+        return _chart_switch(self, chart, self._forms, q)
 
     def orientation_sign(self, chart: ChartIndex, dtype=None) -> Array:
         signs = [self.orientation(i) for i in range(self.num_charts)]
@@ -497,19 +523,30 @@ def _sphere_geometry(q, i, r) -> Geometry:
     charts."""
     first = _sphere_frame(q, i, r)
     _, jac, _ = _sphere_jet(q, i, r, r, r)
+    forms = _sphere_forms(q, i, r)
+    return Geometry(
+        point=first.point,
+        frame=first.frame,
+        metric=forms.metric,
+        curvature=forms.curvature,
+        torsion=forms.torsion,
+        jacobian=jac,
+        normal_scale=first.normal_scale,
+    )
+
+
+def _sphere_forms(q, i, r) -> Forms:
+    """The forms of `_sphere_geometry` alone: `M = diag(r, +-r cos u)`, `K = I / r`,
+    `T = (0, -tan(u) / r)`."""
     cu, su = jnp.cos(q[0]), jnp.sin(q[0])
     zero = jnp.zeros_like(cu)
     sign = _chart_constant((1.0, -1.0), i, q.dtype)
     metric = jnp.stack([jnp.stack([r + zero, zero]), jnp.stack([zero, sign * r * cu])])
     cu_safe = jnp.where(cu == 0, 1.0, cu)
-    return Geometry(
-        point=first.point,
-        frame=first.frame,
+    return Forms(
         metric=metric,
         curvature=jnp.eye(2, dtype=q.dtype) / r,
         torsion=jnp.stack([zero, -su / (r * cu_safe)]),
-        jacobian=jac,
-        normal_scale=first.normal_scale,
     )
 
 
@@ -599,6 +636,9 @@ class Sphere(_AbstractEllipsoidal):
     def _geometry(self, q, i):
         return _sphere_geometry(q, i, self.radius.astype(q.dtype))
 
+    def _forms(self, q, i):
+        return _sphere_forms(q, i, self.radius.astype(q.dtype))
+
 
 class Ellipsoid(_AbstractEllipsoidal):
     """Ellipsoid `x^2/a^2 + y^2/b^2 + z^2/c^2 = 1` with two charts built like the
@@ -658,6 +698,14 @@ class Plane(AbstractSurface):
             torsion=jnp.zeros((2,), dtype),
             jacobian=jnp.eye(3, 2, dtype=dtype),
             normal_scale=jnp.ones((), dtype),
+        )
+
+    def _forms(self, q, i):
+        dtype = q.dtype
+        return Forms(
+            metric=jnp.eye(2, dtype=dtype),
+            curvature=jnp.zeros((2, 2), dtype),
+            torsion=jnp.zeros((2,), dtype),
         )
 
     def inverse(self, point, chart=0):
@@ -988,6 +1036,9 @@ class Atlas(AbstractSurface):
 
     def _geometry(self, q, i):
         return self.charts[i]._geometry(q, 0)
+
+    def _forms(self, q, i):
+        return self.charts[i]._forms(q, 0)
 
     def _uses_default(self, hook):
         return all(c._uses_default(hook) for c in self.charts)

@@ -376,9 +376,9 @@ def nested_jacfwd_jet(f, q):
 @pytest.mark.parametrize("index", range(len(BUILTINS)))
 def test_explicit_jets_and_closed_forms_match_autodiff(index):
     """Every built-in's `surface.jet` (hand-written where it has one) equals nested
-    autodiff of its chart, and `surface.local_geometry` (closed form on the sphere
-    and the plane) equals the generic formulas of MATH.md section 1 (tested against
-    sympy above) applied to the autodiff jet, in every chart."""
+    autodiff of its chart, and `surface.local_geometry` and `surface.forms` (closed
+    forms on the sphere and the plane) equal the generic formulas of MATH.md section
+    1 (tested against sympy above) applied to the autodiff jet, in every chart."""
     from jaxroll._forms import forms_from_jet
 
     surface, num_charts = BUILTINS[index]
@@ -395,6 +395,11 @@ def test_explicit_jets_and_closed_forms_match_autodiff(index):
                 jax.tree.leaves(fast), jax.tree.leaves(generic), strict=True
             ):
                 close(a, b)
+            forms = surface.forms(q, chart)
+            assert isinstance(forms, jr.Forms)
+            close(forms.metric, generic.metric)
+            close(forms.curvature, generic.curvature)
+            close(forms.torsion, generic.torsion)
 
 
 @pytest.mark.parametrize("index", range(len(BUILTINS)))
@@ -421,8 +426,9 @@ def test_first_order_frames_match_geometry(index):
 
 @pytest.mark.parametrize("index", range(len(BUILTINS)))
 def test_traced_and_static_chart_dispatch_agree(index):
-    """`embed`, `jet`, `frame`, `local_geometry` and `inverse` with a traced chart
-    index (`lax.switch` under jit and vmap) equal the static dispatch, per point."""
+    """`embed`, `jet`, `frame`, `local_geometry`, `forms` and `inverse` with a traced
+    chart index (`lax.switch` under jit and vmap) equal the static dispatch, per
+    point."""
     surface, num_charts = BUILTINS[index]
     qs = jnp.asarray(random_q(6, seed=60 + index, lo=(-1.2, -2.5), hi=(1.2, 2.5)))
 
@@ -433,6 +439,7 @@ def test_traced_and_static_chart_dispatch_agree(index):
             surface.jet(q, chart),
             surface.frame(q, chart),
             surface.local_geometry(q, chart),
+            surface.forms(q, chart),
             surface.inverse(point, chart),
         )
 

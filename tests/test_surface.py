@@ -446,6 +446,51 @@ def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     np.testing.assert_allclose(gv.frame, gv_ref.frame, rtol=1e-10, atol=1e-10)
 
 
+class _FormsBall(_HookedBall):
+    """The hooked ball with a `_forms` hook of its own as well."""
+
+    def _forms(self, q, i):
+        HOOK_CALLS.append("forms")
+        g = self._geometry(q, i)
+        return jr.Forms(metric=g.metric, curvature=g.curvature, torsion=g.torsion)
+
+
+def test_user_forms_hook_is_what_the_rolling_equations_read():
+    """A user's `_forms` hook is what `pair.rolling_fields`, `pair.velocity` and the
+    chart lift read (their numbers equal `jr.Sphere`'s), while a surface without one
+    gets the forms of its `_geometry` (`surface.forms` equals `local_geometry`)."""
+    ball = _FormsBall(jnp.asarray(1.0))
+    mine = jr.ContactPair(ball, jr.Plane())
+    ref = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    p0 = jnp.array([0.2, 0.1, 0.0, 0.0, 0.3])
+    HOOK_CALLS.clear()
+    fields = mine.rolling_fields(p0)
+    assert "forms" in HOOK_CALLS
+    np.testing.assert_allclose(fields, ref.rolling_fields(p0), rtol=1e-13, atol=1e-13)
+    omega = jnp.array([0.3, -0.2, 0.1])
+    np.testing.assert_allclose(
+        mine.velocity(p0, omega), ref.velocity(p0, omega), rtol=1e-13, atol=1e-13
+    )
+    curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
+    HOOK_CALLS.clear()
+    traj = jr.lift(mine, p0, curve, n_save=33, route="chart")
+    assert "forms" in HOOK_CALLS
+    traj_ref = jr.lift(ref, p0, curve, n_save=33, route="chart")
+    np.testing.assert_allclose(traj.poses, traj_ref.poses, atol=1e-9)
+    # without the hook: the forms of the user's `_geometry`
+    plain = _HookedBall(jnp.asarray(1.0))
+    HOOK_CALLS.clear()
+    f = plain.forms(p0[:2], 1)
+    assert "geometry" in HOOK_CALLS and "forms" not in HOOK_CALLS
+    g = plain.local_geometry(p0[:2], 1)
+    for a, b in (
+        (f.metric, g.metric),
+        (f.curvature, g.curvature),
+        (f.torsion, g.torsion),
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.slow
 def test_user_geometry_hooks_are_used_by_planning():
     """Planning with the user ball (it declares `sphere_radius`, so the ball
