@@ -233,3 +233,61 @@ def test_refinement_program_holds_one_copy_of_the_lift():
     refine_loops = jax.jit(refine).lower(v).as_text().count("stablehlo.while")
     assert lift_loops >= 1
     assert refine_loops <= lift_loops + 1, (lift_loops, refine_loops)
+
+
+def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
+    """The refinement's residual reads the end pose alone, so for a ball on a ball
+    it lifts through the rotation route (quaternion ODE, psi known modulo 2 pi).
+    Its premise, checked here: the pose residual of that route's end equals the
+    chart route's at a polyline crossing a chart edge of obj2. And refining
+    perturbed vertices of a polyline whose chart lift ends at pf finds vertices
+    whose independent chart lift ends at pf's pose."""
+    from jaxroll._plan._search import pose_residual
+
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    p0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
+    v_true = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
+
+    def end(vertices, route):
+        return jr.lift(
+            pair,
+            p0,
+            jr.curves.Polyline(vertices),
+            on="obj2",
+            n_save=2,
+            rtol=1e-11,
+            atol=1e-11,
+            route=route,
+        ).final
+
+    pf = end(v_true, "chart")
+    _, pf_point, _, _ = pair.contact_frames(pf)
+    pf_rot = pair.pose(pf, check=False)[:3, :3]
+    free = jnp.array([1, 2, 3])
+    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
+    gap = lambda vertices, route: pose_residual(
+        pair, end(vertices, route), pf_point, pf_rot
+    )
+    chart, rot = gap(v, "chart"), gap(v, "rotation")
+    assert float(jnp.max(jnp.abs(chart))) > 0.01  # a real gap to close
+    np.testing.assert_allclose(rot, chart, rtol=0, atol=1e-8 if FLOAT64 else 1e-3)
+    if not FLOAT64:
+        return
+    import jaxroll._plan._search as search
+
+    routes, lift = [], search.lift
+
+    def spy(*args, **kwargs):
+        routes.append(kwargs.get("route", "auto"))
+        return lift(*args, **kwargs)
+
+    search.lift = spy
+    try:
+        refined, res = refine_polyline(
+            pair, p0, pf, v, free, rtol=1e-10, atol=1e-10, max_steps=1024, n_iter=64
+        )
+    finally:
+        search.lift = lift
+    assert routes and set(routes) == {"rotation"}, routes
+    assert float(res) < 1e-8
+    assert float(jnp.max(jnp.abs(gap(refined, "chart")))) < 1e-7

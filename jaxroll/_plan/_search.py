@@ -23,6 +23,7 @@ from .._lift import lift
 from .._lsq import final_residual, jacobian_jvp
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
+from .._rotation_lift import rotation_route_reason
 from .._stored import stored_program
 from .._surface import Plane, Sphere
 from ._ball_plan import ball_plan_polylines
@@ -45,8 +46,9 @@ def pose_residual(pair, p, pf_point, pf_rot):
 
 def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter):
     """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
-    polyline on obj2, through `jr.lift`, so that the lift ends at `pf`. Returns the
-    refined vertices and the final residual norm.
+    polyline on obj2, through `jr.lift`, so that the lift ends at `pf`'s pose
+    (`pose_residual`; through the rotation route where the pair has one). Returns
+    the refined vertices and the final residual norm.
 
     Jacobians are forward-mode (`diffrax.ForwardMode` through the lift, LM's
     `jac="fwd"`): one batched tangent pass, no checkpointed reverse pass to trace,
@@ -56,6 +58,14 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     linear function of `jax.linearize` re-runs the lift's loop at each use)."""
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
+    # The residual reads the end pose alone, which psi modulo 2 pi gives: where the
+    # pair has the rotation route (a ball on a ball), its quaternion ODE without
+    # charts, poles or chart switches (`"auto"` keeps it for lifts that save
+    # interior points, where psi is continued exactly). Side by side on a 2-core
+    # CPU, fresh processes: the first plan of a ball on a ball of radius 2
+    # 24.3 -> 17.6 s (this program's tracing 6.5 -> 3.4 s, XLA 7.2 -> 5.1 s), later
+    # plans 0.14 -> 0.06 s; 50/50 random pairs still converge.
+    route = "rotation" if rotation_route_reason(pair) is None else "auto"
 
     def residual(x):
         v = vertices.at[free].set(x.reshape(-1, 2))
@@ -70,6 +80,7 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
             max_steps=max_steps,
             adjoint=diffrax.ForwardMode(),
             throw=False,
+            route=route,
         )
         r = pose_residual(pair, traj.final, pf_point, pf_rot)
         # A failed lift (max steps, left every chart) is far from any solution.
