@@ -70,26 +70,31 @@ def _validate(pair: ContactPair, p, name: str) -> Config:
     if pair.is_disk:
         return p
     charts = np.asarray(p.charts)
-    for obj, q, c, label in (
-        (pair.obj1, p.u1, charts[0], "obj1"),
-        (pair.obj2, p.u2, charts[1], "obj2"),
-    ):
+    bodies = (
+        (pair.obj1, coords[:-3], charts[0]),
+        (pair.obj2, coords[-3:-1], charts[1]),
+    )
+    for (obj, _, c), label in zip(bodies, ("obj1", "obj2"), strict=True):
         if not 0 <= c < obj.num_charts:
             raise ValueError(
                 f"plan: `{name}` names chart {c} of {label}, which has charts "
                 f"0..{obj.num_charts - 1}."
             )
+    # One compiled status program (it reports a point outside its chart too); the
+    # bodies' domains are looked at only to name the failure (eager ops, each
+    # compiled on first use, that a valid start or target need not pay for).
+    status = int(pair.status(p))
+    if status == 0:
+        return p
+    for (obj, q, c), label in zip(bodies, ("obj1", "obj2"), strict=True):
         if not bool(obj.in_domain(q, int(c))):
             lo, hi = obj.domain(int(c))
             raise ValueError(
                 f"plan: `{name}`'s contact point on {label} is outside its chart "
-                f"{c} (domain {lo} < q < {hi}, got q = {np.asarray(q).tolist()}). "
+                f"{c} (domain {lo} < q < {hi}, got q = {q.tolist()}). "
                 "Give a point inside a chart of the surface's atlas."
             )
-    status = int(pair.status(p))
-    if status != 0:
-        raise ValueError(f"plan: `{name}`: {result_message(status_result(status))}")
-    return p
+    raise ValueError(f"plan: `{name}`: {result_message(status_result(status))}")
 
 
 def _polyline_length(vertices: Array) -> Array:
