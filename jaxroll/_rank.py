@@ -296,17 +296,25 @@ def _growth_chunk(pairs, coords, charts, depth: int, rtol: float):
 
 
 def _strong(x):
-    # Weakly and strongly typed leaves would compile two programs.
+    # Weakly and strongly typed leaves would compile two programs (a NumPy array is
+    # never weakly typed).
     return jax.lax.convert_element_type(x, jnp.result_type(x)) if eqx.is_array(x) else x
 
 
+def _host(x):
+    """A concrete array as NumPy (the chunks' inputs are prepared on the host: eager
+    jnp ops would each compile a program of their own on first use); a traced one
+    as it is."""
+    return x if isinstance(x, jax.core.Tracer) else np.asarray(x)
+
+
 def _broadcast_pair(pair, n: int):
-    return jax.tree_util.tree_map(
-        lambda x: (
-            _strong(jnp.broadcast_to(x, (n,) + jnp.shape(x))) if eqx.is_array(x) else x
-        ),
-        pair,
-    )
+    def tile(x):
+        if isinstance(x, jax.core.Tracer):
+            return _strong(jnp.broadcast_to(x, (n,) + jnp.shape(x)))
+        return np.broadcast_to(np.asarray(x), (n,) + np.shape(x))
+
+    return jax.tree_util.tree_map(lambda x: tile(x) if eqx.is_array(x) else x, pair)
 
 
 def _evaluate(
@@ -320,7 +328,9 @@ def _evaluate(
     pad = (-n) % chunk
 
     def padded(x):
-        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+        x = _host(x)
+        xnp = jnp if isinstance(x, jax.core.Tracer) else np
+        return xnp.concatenate([x, xnp.repeat(x[-1:], pad, axis=0)]) if pad else x
 
     pairs = jax.tree_util.tree_map(padded, pairs)
     coords, charts = padded(coords), padded(charts)

@@ -13,7 +13,7 @@ import optimistix as optx
 from ._brackets import _frame_function, hall_basis, word_str
 from ._contact import Config, ContactPair
 from ._lsq import final_aux, final_residual, jacobian_jvp
-from ._misc import safe_norm, wrap_angle
+from ._misc import safe_norm
 from ._rank import (
     _broadcast_pair,
     _evaluate,
@@ -115,8 +115,9 @@ def reachability(
     dtype = cfg0.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else float(rtol)
     pairs = _broadcast_pair(pair, 2)
-    coords = jnp.stack([cfg0.coords, cfgf.coords.astype(dtype)])
-    charts = jnp.stack([cfg0.charts, cfgf.charts])
+    # Host arrays (eager jnp ops would each compile a program on first use).
+    coords = np.stack([np.asarray(cfg0.coords), np.asarray(cfgf.coords, dtype)])
+    charts = np.stack([np.asarray(cfg0.charts), np.asarray(cfgf.charts)])
     frame, scales, _, ranks, status, _ = _evaluate(
         pairs, coords, charts, int(depth), rtol_
     )
@@ -143,8 +144,8 @@ def reachability(
     scaled = frame[0] / np.where(scales[0] > 0, scales[0], 1.0)[None, :]
     idx = _independent_columns(scaled, rank, rtol_)
     target = pair.pose(cfgf, check=False)
-    delta = np.array(cfgf.coords - cfg0.coords)
-    delta[-1] = float(wrap_angle(delta[-1]))
+    delta = coords[1] - coords[0]
+    delta[-1] -= 2 * np.pi * np.round(delta[-1] / (2 * np.pi))  # wrap_angle
     guess = np.linalg.lstsq(np.asarray(frame[0][:, idx]), delta, rcond=None)[0]
     charts0 = static_charts(cfg0.charts)
     charts0 = cfg0.charts if charts0 is None else charts0
@@ -165,8 +166,9 @@ def reachability(
         if float(res_best) <= tol:
             break
     closest = closest_best
+    res_best = np.asarray(res_best)
     ok = res_best <= tol
-    result = RESULTS.where(ok, RESULTS.successful, RESULTS.unreachable)
+    result = RESULTS.successful if bool(ok) else RESULTS.unreachable
     if throw:
         res_best = result.error_if(res_best, ~ok)
     return Reachability(
