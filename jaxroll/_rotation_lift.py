@@ -56,7 +56,12 @@ from ._saving import (
 from ._stored import stored_program
 from ._types import Trajectory
 
-__all__ = ["rotation_program", "rotation_route_reason", "use_rotation_route"]
+__all__ = [
+    "rotation_end_pose",
+    "rotation_program",
+    "rotation_route_reason",
+    "use_rotation_route",
+]
 
 
 # Rows along which charts and psi are continued: `_GRID` equal steps in t for a
@@ -274,6 +279,82 @@ def _trajectory_rows(rolling: _Rolling, p0: Config, rows, margin: float):
     return states, charts, poses, omega, ss
 
 
+def _initial_state(pair: ContactPair, q0: Array, g0: Array, cb: int) -> tuple:
+    """The ODE state at t = 0: the quaternion `q0` of `R12`; for a curve on obj1 on a
+    flat obj2 also obj2's contact point (`p2 = o12 - r1 e_z`, from the pose `g0`);
+    last the rolled length."""
+    y0 = [q0[0], q0[1], q0[2], q0[3]]
+    if cb == 0 and pair.obj2.flat:
+        y0 += [g0[0, 3], g0[1, 3]]
+    return tuple(y0) + (jnp.zeros((), q0.dtype),)
+
+
+def _solver_setup(curve, dtype, solver, stepsize_controller, rtol, atol):
+    """`(solver, controller, adaptive)` of the quaternion ODE: default `Dopri8` in
+    float64, `Tsit5` in float32, `PIDController(rtol, atol)` with the curve's
+    `jump_ts` as clipped steps."""
+    if solver is None:
+        solver = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
+    controller = stepsize_controller
+    if controller is None:
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
+    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
+    jump_ts = curve.jump_ts
+    if jump_ts is not None and adaptive:
+        controller = diffrax.ClipStepSizeController(
+            controller, jump_ts=jnp.asarray(jump_ts, dtype)
+        )
+    return solver, controller, adaptive
+
+
+def rotation_end_pose(
+    pair: ContactPair,
+    p0: Config,
+    curve: AbstractCurve,
+    *,
+    rtol,
+    atol,
+    max_steps: int,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    cb: int = 1,
+) -> tuple[Array, Array, Array]:
+    """The end of the rotation route's lift as a pose, for a pair with the route
+    (`rotation_route_reason(pair)` is None) and a curve that is not a polygon on a
+    flat obj2 (those have `rotation_program`'s closed form): the quaternion ODE from
+    p0 to t = 1 and nothing else (no saved rows, no charts, no psi).
+
+    Returns `(R12, c1, ok)`: the rotation (3, 3) of `pair.pose` at the end, obj1's
+    contact point (3,) in obj1's frame (`-r1 R12^T n2`, as `pair.contact_frames`
+    gives it) and whether the solve succeeded. For residuals that read the end pose
+    alone (the planners' refinement): `jr.lift`'s end config gives the same pose,
+    tested to 1e-12."""
+    dtype = p0.coords.dtype
+    rolling = _Rolling(pair, curve, (p0.chart1, p0.chart2)[cb], cb)
+    g0 = pair.pose(p0, check=False)
+    q0 = so3.from_matrix(g0[:3, :3])
+    y0 = _initial_state(pair, q0, g0, cb)
+    solver, controller, _ = _solver_setup(curve, dtype, None, None, rtol, atol)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rolling.vector_field),
+        solver,
+        t0=0.0,
+        t1=1.0,
+        dt0=1.0 / 64,
+        y0=y0,
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        throw=False,
+    )
+    q, p1, p2, _, _ = rolling.row(jnp.ones((), dtype), tuple(y[-1] for y in sol.ys))
+    R = so3.to_matrix(q)
+    if p1 is None:  # the curve on obj2: obj1's point from the normal there
+        p1 = -rolling.r1(dtype) * (R.T @ rolling.normal2(p2))
+    ok = sol.result == diffrax.RESULTS.successful
+    return R, p1, ok
+
+
 def _state_norm(y) -> Array:
     return optx.rms_norm(y)
 
@@ -375,21 +456,10 @@ def rotation_program(
         num_steps = jnp.zeros((), jnp.int32)
         res = RESULTS.successful
     else:
-        y0 = [q0[0], q0[1], q0[2], q0[3]]
-        if cb == 0 and pair.obj2.flat:
-            y0 += [g0[0, 3], g0[1, 3]]  # obj2's contact point, (p2 = o12 - r1 e_z)
-        y0 = tuple(y0) + (jnp.zeros((), dtype),)
-        if solver is None:
-            solver = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
-        controller = stepsize_controller
-        if controller is None:
-            controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
-        adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
-        jump_ts = curve.jump_ts
-        if jump_ts is not None and adaptive:
-            controller = diffrax.ClipStepSizeController(
-                controller, jump_ts=jnp.asarray(jump_ts, dtype)
-            )
+        y0 = _initial_state(pair, q0, g0, cb)
+        solver, controller, adaptive = _solver_setup(
+            curve, dtype, solver, stepsize_controller, rtol, atol
+        )
         stepper = solver
         own_saves = ends is None and loop_kind(adjoint) is not None
         if ends is not None:

@@ -237,16 +237,19 @@ def test_refinement_program_holds_one_copy_of_the_lift():
 
 def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
     """The refinement's residual reads the end pose alone, so for a ball on a ball
-    it lifts through the rotation route (quaternion ODE, psi known modulo 2 pi).
-    Its premise, checked here: the pose residual of that route's end equals the
-    chart route's at a polyline crossing a chart edge of obj2. And refining
-    perturbed vertices of a polyline whose chart lift ends at pf finds vertices
-    whose independent chart lift ends at pf's pose."""
-    from jaxroll._plan._search import pose_residual
+    it integrates the rotation route's quaternion ODE to the end and nothing else
+    (`rotation_end_pose`: no saved rows, charts or psi). Its premise, checked here:
+    that end pose is the pose of `jr.lift`'s end config through both routes, at a
+    polyline crossing a chart edge of obj2. And refining perturbed vertices of a
+    polyline whose chart lift ends at pf finds vertices whose independent chart lift
+    ends at pf's pose."""
+    from jaxroll._plan import _search as search
+    from jaxroll._rotation_lift import rotation_end_pose
 
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
     p0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
     v_true = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
+    tol = 1e-11 if FLOAT64 else 1e-6
 
     def end(vertices, route):
         return jr.lift(
@@ -255,39 +258,50 @@ def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
             jr.curves.Polyline(vertices),
             on="obj2",
             n_save=2,
-            rtol=1e-11,
-            atol=1e-11,
+            rtol=tol,
+            atol=tol,
             route=route,
         ).final
+
+    free = jnp.array([1, 2, 3])
+    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
+    R, c1, ok = rotation_end_pose(
+        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
+    )
+    assert bool(ok)
+    for route in ("chart", "rotation"):
+        p = end(v, route)
+        _, c1_ref, _, _ = pair.contact_frames(p)
+        atol = 1e-9 if FLOAT64 else 1e-3
+        np.testing.assert_allclose(c1, c1_ref, rtol=0, atol=atol)
+        np.testing.assert_allclose(R, pair.pose(p)[:3, :3], rtol=0, atol=atol)
+    if not FLOAT64:
+        return
 
     pf = end(v_true, "chart")
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
-    free = jnp.array([1, 2, 3])
-    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
-    gap = lambda vertices, route: pose_residual(
-        pair, end(vertices, route), pf_point, pf_rot
+    gap = lambda vertices: search.pose_residual(
+        pair, end(vertices, "chart"), pf_point, pf_rot
     )
-    chart, rot = gap(v, "chart"), gap(v, "rotation")
-    assert float(jnp.max(jnp.abs(chart))) > 0.01  # a real gap to close
-    np.testing.assert_allclose(rot, chart, rtol=0, atol=1e-8 if FLOAT64 else 1e-3)
-    if not FLOAT64:
-        return
-    import jaxroll._plan._search as search
+    assert float(jnp.max(jnp.abs(gap(v)))) > 0.01  # a real gap to close
+    calls, lift, end_pose = [], search.lift, search.rotation_end_pose
 
-    routes, lift = [], search.lift
+    def spy(name, fn):
+        def wrapped(*args, **kwargs):
+            calls.append(name)
+            return fn(*args, **kwargs)
 
-    def spy(*args, **kwargs):
-        routes.append(kwargs.get("route", "auto"))
-        return lift(*args, **kwargs)
+        return wrapped
 
-    search.lift = spy
+    search.lift = spy("lift", lift)
+    search.rotation_end_pose = spy("end pose", end_pose)
     try:
-        refined, res = refine_polyline(
+        refined, res = search.refine_polyline(
             pair, p0, pf, v, free, rtol=1e-10, atol=1e-10, max_steps=1024, n_iter=64
         )
     finally:
-        search.lift = lift
-    assert routes and set(routes) == {"rotation"}, routes
+        search.lift, search.rotation_end_pose = lift, end_pose
+    assert calls and set(calls) == {"end pose"}, calls
     assert float(res) < 1e-8
-    assert float(jnp.max(jnp.abs(gap(refined, "chart")))) < 1e-7
+    assert float(jnp.max(jnp.abs(gap(refined)))) < 1e-7

@@ -23,7 +23,7 @@ from .._lift import lift
 from .._lsq import final_residual, jacobian_jvp
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
-from .._rotation_lift import rotation_route_reason
+from .._rotation_lift import rotation_end_pose, rotation_route_reason
 from .._stored import stored_program
 from .._surface import Plane, Sphere
 from ._ball_plan import ball_plan_polylines
@@ -64,11 +64,29 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     # interior points, where psi is continued exactly). Side by side on a 2-core
     # CPU, fresh processes: the first plan of a ball on a ball of radius 2
     # 24.3 -> 17.6 s (this program's tracing 6.5 -> 3.4 s, XLA 7.2 -> 5.1 s), later
-    # plans 0.14 -> 0.06 s; 50/50 random pairs still converge.
+    # plans 0.14 -> 0.06 s; 50/50 random pairs still converge. With the end pose
+    # alone (below): 13.4 s (tracing 2.4 s, XLA 2.8 s), later plans 0.05 s, the same
+    # 50 plans.
     route = "rotation" if rotation_route_reason(pair) is None else "auto"
+    # On a curved obj2 (no closed-form polygons) only the end pose of the quaternion
+    # ODE, without the trajectory's charts and psi, whose derivatives the Jacobian
+    # pass would carry too.
+    end_pose_only = route == "rotation" and not pair.obj2.flat
 
     def residual(x):
         v = vertices.at[free].set(x.reshape(-1, 2))
+        if end_pose_only:
+            R, c1, ok = rotation_end_pose(
+                pair,
+                p0,
+                Polyline(v),
+                rtol=rtol,
+                atol=atol,
+                max_steps=max_steps,
+                adjoint=diffrax.ForwardMode(),
+            )
+            r = jnp.concatenate([c1 - pf_point, rotation_residual(R, pf_rot)])
+            return jnp.where(ok, r, 1e3)
         traj = lift(
             pair,
             p0,
