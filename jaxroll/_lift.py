@@ -618,11 +618,7 @@ def _lift_program(
     x_p0 = surf_c.embed((p0.u1, p0.u2)[cb], problem.c0)
     mismatch = ~(safe_norm(x_curve - x_p0) <= curve_tol * (1.0 + safe_norm(x_p0)))
 
-    z0 = jnp.concatenate(
-        [(p0.u1, p0.u2)[problem.ob], p0.psi[None], jnp.zeros((1,), dtype)]
-    )
-    y0 = jnp.concatenate([z0, p0.charts.astype(dtype)])
-    y0, _, outside0 = problem.switch(t0, y0)
+    y0, outside0 = _start_state(problem, p0)
     state0, charts0, _ = problem.state5(t0, y0)
     p_start = Config(state0, charts0)
     start_status = jnp.maximum(
@@ -630,34 +626,9 @@ def _lift_program(
         _point_status(pair.obj2, p_start.u2, p_start.chart2),
     )
 
-    if solver is None:
-        inner = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
-    else:
-        inner = solver
-    if isinstance(inner, _ChartSwitching):
-        inner = inner.solver
-    if (
-        isinstance(adjoint, diffrax.ForwardMode)
-        and isinstance(inner, diffrax.AbstractRungeKutta)
-        and inner.scan_kind is None
-    ):
-        # What `diffrax.ForwardMode` does itself for a bare Runge-Kutta solver (its
-        # stages must be a plain `lax` scan to be forward-differentiable); it cannot
-        # see through the chart-switching wrapper.
-        inner = eqx.tree_at(
-            lambda s: s.scan_kind, inner, "lax", is_leaf=lambda x: x is None
-        )
-    wrapped = _ChartSwitching(inner)
-    jump_ts = curve.jump_ts
-    if stepsize_controller is None:
-        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
-    else:
-        controller = stepsize_controller
-    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
-    if jump_ts is not None and adaptive:
-        controller = diffrax.ClipStepSizeController(
-            controller, jump_ts=jnp.asarray(jump_ts, dtype)
-        )
+    wrapped, controller, adaptive = _chart_solver(
+        curve, dtype, solver, stepsize_controller, adjoint, rtol, atol
+    )
     own_saves = ends is None and loop_kind(adjoint) is not None
     if ends is not None:
         saveat = diffrax.SaveAt(t0=True, t1=True)
@@ -740,6 +711,101 @@ def _lift_program(
         result=res,
         num_steps=sol.stats["num_steps"],
     )
+
+
+def _start_state(problem: "_Problem", p0: Config) -> tuple[Array, Array]:
+    """The ODE state at t = 0 (the other body's point, psi, rolled length 0, both
+    charts) after the chart rule's first move, and whether the start left every
+    chart."""
+    dtype = p0.coords.dtype
+    z0 = jnp.concatenate(
+        [(p0.u1, p0.u2)[problem.ob], p0.psi[None], jnp.zeros((1,), dtype)]
+    )
+    y0 = jnp.concatenate([z0, p0.charts.astype(dtype)])
+    y0, _, outside0 = problem.switch(jnp.zeros((), dtype), y0)
+    return y0, outside0
+
+
+def _chart_solver(curve, dtype, solver, stepsize_controller, adjoint, rtol, atol):
+    """`(solver, controller, adaptive)` of the chart ODE: `solver` (default `Dopri8`
+    in float64, `Tsit5` in float32) inside `_ChartSwitching`, and the step-size
+    controller (default `PIDController(rtol, atol)`) with the curve's `jump_ts` as
+    clipped steps."""
+    if solver is None:
+        inner = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
+    else:
+        inner = solver
+    if isinstance(inner, _ChartSwitching):
+        inner = inner.solver
+    if (
+        isinstance(adjoint, diffrax.ForwardMode)
+        and isinstance(inner, diffrax.AbstractRungeKutta)
+        and inner.scan_kind is None
+    ):
+        # What `diffrax.ForwardMode` does itself for a bare Runge-Kutta solver (its
+        # stages must be a plain `lax` scan to be forward-differentiable); it cannot
+        # see through the chart-switching wrapper.
+        inner = eqx.tree_at(
+            lambda s: s.scan_kind, inner, "lax", is_leaf=lambda x: x is None
+        )
+    wrapped = _ChartSwitching(inner)
+    jump_ts = curve.jump_ts
+    if stepsize_controller is None:
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
+    else:
+        controller = stepsize_controller
+    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
+    if jump_ts is not None and adaptive:
+        controller = diffrax.ClipStepSizeController(
+            controller, jump_ts=jnp.asarray(jump_ts, dtype)
+        )
+    return wrapped, controller, adaptive
+
+
+def chart_end_config(
+    pair: ContactPair,
+    p0: Config,
+    curve: AbstractCurve,
+    *,
+    rtol,
+    atol,
+    max_steps: int,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    on: str = "obj2",
+    margin: float = 0.5,
+) -> tuple[Config, Array]:
+    """The end of the general lift (the chart ODE with chart switching) as a
+    `Config`, and whether the solve succeeded: the same diffrax solve as `jr.lift`
+    with `n_save=2` and nothing else (no rows, poses, omega or start checks). For
+    residuals that read the end alone (the planners' refinement: their polylines
+    start at p0's contact point by construction); tested against `jr.lift`'s
+    `final`. `margin`: `jr.lift`'s `chart_margin`."""
+    cb = 0 if on == "obj1" else 1
+    dtype = p0.coords.dtype
+    problem = _Problem(pair, curve, p0.charts[cb], cb, margin)
+    y0, outside0 = _start_state(problem, p0)
+    wrapped, controller, _ = _chart_solver(
+        curve, dtype, None, None, adjoint, rtol, atol
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(problem.vector_field),
+        wrapped,
+        t0=0.0,
+        t1=1.0,
+        dt0=1.0 / 64,
+        y0=_pack(y0),
+        args=problem,
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        throw=False,
+    )
+    y1 = jnp.stack([y[-1] for y in sol.ys])
+    state, charts, _ = problem.state5(jnp.ones((), dtype), y1)
+    ok = (sol.result == diffrax.RESULTS.successful) & ~outside0
+    ok = ok & jnp.all(jnp.isfinite(state))
+    return Config(state, charts), ok
 
 
 # ------------------------------------------------------------------- batches

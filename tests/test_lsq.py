@@ -305,3 +305,56 @@ def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
     assert calls and set(calls) == {"end pose"}, calls
     assert float(res) < 1e-8
     assert float(jnp.max(jnp.abs(gap(refined)))) < 1e-7
+
+
+def test_refinement_without_a_rotation_route_reads_the_chart_end_alone():
+    """Elsewhere the refinement's residual is the chart ODE's end alone
+    (`chart_end_config`: `jr.lift`'s solve without the trajectory's rows, poses and
+    start checks). It equals `jr.lift(..., n_save=2).final` along a plane polyline
+    that takes an ellipsoid's contact point across a chart edge, and it is what the
+    refinement calls."""
+    from jaxroll._lift import chart_end_config
+    from jaxroll._plan import _search as search
+
+    pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
+    p0 = Config(jnp.array([0.1, 0.2, 0.0, 0.0, 0.3]))
+    v = 2.5 * jnp.array([[0.0, 0.0], [0.9, 0.3], [1.1, 1.6], [-0.4, 2.2]])
+    tol = 1e-10 if FLOAT64 else 1e-5
+    traj = jr.lift(
+        pair, p0, jr.curves.Polyline(v), on="obj2", n_save=2, rtol=tol, atol=tol
+    )
+    assert np.any(np.asarray(traj.final.charts) != np.asarray(p0.charts))
+    end, ok = chart_end_config(
+        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
+    )
+    assert bool(ok)
+    np.testing.assert_array_equal(end.charts, traj.final.charts)
+    np.testing.assert_allclose(end.coords, traj.final.coords, rtol=0, atol=1e-12)
+    # a solve that runs out of steps is not ok
+    _, bad = chart_end_config(
+        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=3
+    )
+    assert not bool(bad)
+
+    calls, end_fn = [], search.chart_end_config
+
+    def spy(*args, **kwargs):
+        calls.append(1)
+        return end_fn(*args, **kwargs)
+
+    search.chart_end_config = spy
+    try:
+        search.refine_polyline(
+            pair,
+            p0,
+            p0,
+            v,
+            jnp.array([1, 2]),
+            rtol=1e-8,
+            atol=1e-8,
+            max_steps=256,
+            n_iter=2,
+        )
+    finally:
+        search.chart_end_config = end_fn
+    assert calls

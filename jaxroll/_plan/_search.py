@@ -19,7 +19,7 @@ from jaxtyping import Array
 
 from .._contact import Config, ContactPair
 from .._curves import Polyline
-from .._lift import lift
+from .._lift import chart_end_config, lift
 from .._lsq import final_residual, jacobian_jvp
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
@@ -72,9 +72,28 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     # ODE, without the trajectory's charts and psi, whose derivatives the Jacobian
     # pass would carry too.
     end_pose_only = route == "rotation" and not pair.obj2.flat
+    # Elsewhere (no rotation route) the chart ODE's end alone, without the rows,
+    # poses and omega of a `jr.Trajectory` and the lift's start checks (the polyline
+    # starts at p0's contact point by construction): the first plan of an ellipsoid
+    # (1, 0.8, 1.3) on the plane 21.9 -> 18.8 s (this program's tracing 4.8 ->
+    # 3.8 s, XLA 6.6 -> 5.0 s), later plans 0.46 -> 0.41 s; 49 of 50 random plans
+    # identical, all 50 converged.
+    chart_end_only = route == "auto" and not pair.is_disk
 
     def residual(x):
         v = vertices.at[free].set(x.reshape(-1, 2))
+        if chart_end_only:
+            end, ok = chart_end_config(
+                pair,
+                p0,
+                Polyline(v),
+                rtol=rtol,
+                atol=atol,
+                max_steps=max_steps,
+                adjoint=diffrax.ForwardMode(),
+            )
+            r = pose_residual(pair, end, pf_point, pf_rot)
+            return jnp.where(ok, r, 1e3)
         if end_pose_only:
             R, c1, ok = rotation_end_pose(
                 pair,
