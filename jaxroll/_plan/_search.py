@@ -46,39 +46,35 @@ def pose_residual(pair, p, pf_point, pf_rot):
 
 def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_iter):
     """Levenberg-Marquardt (optimistix) over the free vertices of a plane-chart
-    polyline on obj2, through `jr.lift`, so that the lift ends at `pf`'s pose
-    (`pose_residual`; through the rotation route where the pair has one). Returns
-    the refined vertices and the final residual norm.
+    polyline on obj2 so that rolling along it from p0 ends at `pf`'s pose
+    (`pose_residual`). Returns the refined vertices and the final residual norm.
 
-    Jacobians are forward-mode (`diffrax.ForwardMode` through the lift, LM's
+    The residual reads the end pose alone (psi modulo 2 pi suffices), so each
+    evaluation solves only what that end needs, with the solve of `jr.lift`:
+    - a pair with the rotation route on a curved obj2 (a ball on a ball):
+      `rotation_end_pose`, the quaternion ODE (no charts, poles or chart switches);
+    - one on a flat obj2: `jr.lift(route="rotation")`, closed-form polygon lifts;
+    - any other pair: `chart_end_config`, the chart ODE's end, without the rows,
+      poses, omega and start checks of a `jr.Trajectory` (the polyline starts at
+      p0's contact point by construction).
+    A failed solve (max steps, left every chart) gives a residual of 1e3.
+
+    Jacobians are forward-mode (`diffrax.ForwardMode` through the solve, LM's
     `jac="fwd"`): one batched tangent pass, no checkpointed reverse pass to trace,
     transpose and compile (see `refine_batch`). The pass is built once per LM step
     with the residual (`jacobian_jvp`) and the final residual is the solver's own
-    (`final_residual`), so the program holds one copy of the lift, not four (the
-    linear function of `jax.linearize` re-runs the lift's loop at each use)."""
+    (`final_residual`), so the program holds one copy of the solve, not four (the
+    linear function of `jax.linearize` re-runs the solve's loop at each use)."""
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
-    # The residual reads the end pose alone, which psi modulo 2 pi gives: where the
-    # pair has the rotation route (a ball on a ball), its quaternion ODE without
-    # charts, poles or chart switches (`"auto"` keeps it for lifts that save
-    # interior points, where psi is continued exactly). Side by side on a 2-core
-    # CPU, fresh processes: the first plan of a ball on a ball of radius 2
-    # 24.3 -> 17.6 s (this program's tracing 6.5 -> 3.4 s, XLA 7.2 -> 5.1 s), later
-    # plans 0.14 -> 0.06 s; 50/50 random pairs still converge. With the end pose
-    # alone (below): 13.4 s (tracing 2.4 s, XLA 2.8 s), later plans 0.05 s, the same
-    # 50 plans.
-    route = "rotation" if rotation_route_reason(pair) is None else "auto"
-    # On a curved obj2 (no closed-form polygons) only the end pose of the quaternion
-    # ODE, without the trajectory's charts and psi, whose derivatives the Jacobian
-    # pass would carry too.
-    end_pose_only = route == "rotation" and not pair.obj2.flat
-    # Elsewhere (no rotation route) the chart ODE's end alone, without the rows,
-    # poses and omega of a `jr.Trajectory` and the lift's start checks (the polyline
-    # starts at p0's contact point by construction): the first plan of an ellipsoid
-    # (1, 0.8, 1.3) on the plane 21.9 -> 18.8 s (this program's tracing 4.8 ->
-    # 3.8 s, XLA 6.6 -> 5.0 s), later plans 0.46 -> 0.41 s; 49 of 50 random plans
-    # identical, all 50 converged.
-    chart_end_only = route == "auto" and not pair.is_disk
+    # Side by side on a 2-core CPU, fresh processes, first plans (later plans):
+    # ball on a ball of radius 2 through `jr.lift`'s chart route 24.3 s (0.14 s),
+    # its rotation route 17.6 s (0.06 s), `rotation_end_pose` 13.4 s (0.05 s);
+    # ellipsoid (1, 0.8, 1.3) on the plane through `jr.lift` 21.9 s (0.46 s),
+    # `chart_end_config` 18.8 s (0.41 s). 50 random pairs each converged every way.
+    rotation = rotation_route_reason(pair) is None
+    end_pose_only = rotation and not pair.obj2.flat
+    chart_end_only = not rotation and not pair.is_disk
 
     def residual(x):
         v = vertices.at[free].set(x.reshape(-1, 2))
@@ -117,10 +113,9 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
             max_steps=max_steps,
             adjoint=diffrax.ForwardMode(),
             throw=False,
-            route=route,
+            route="rotation" if rotation else "auto",
         )
         r = pose_residual(pair, traj.final, pf_point, pf_rot)
-        # A failed lift (max steps, left every chart) is far from any solution.
         return jnp.where(traj.result == RESULTS.successful, r, 1e3)
 
     x0 = vertices[free].reshape(-1)
