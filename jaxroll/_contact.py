@@ -257,7 +257,7 @@ class ContactPair(eqx.Module):
         return self._run(ContactPair._relative_curvature, args, check, _PREFIX)
 
     def _relative_curvature(self, p: Config, check: bool):
-        g1, g2 = self.geometries(p)
+        g1, g2 = self.forms(p)
         out = g1.curvature + _tilde(g2.curvature, p.psi)
         if not check:
             return out, ()
@@ -352,7 +352,7 @@ class ContactPair(eqx.Module):
             du2 = R @ jnp.stack([-r * omega[1] + v[0], v[1]])
             out = jnp.concatenate([du1[None], du2, omega[2][None]])
             return out, results
-        g1, g2 = self.geometries(p)
+        g1, g2 = self.forms(p)
         R = rot_psi(p.psi)
         K2t = R @ g2.curvature @ R
         A = inv2(g1.curvature + K2t)

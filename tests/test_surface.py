@@ -456,9 +456,10 @@ class _FormsBall(_HookedBall):
 
 
 def test_user_forms_hook_is_what_the_rolling_equations_read():
-    """A user's `_forms` hook is what `pair.rolling_fields`, `pair.velocity` and the
-    chart lift read (their numbers equal `jr.Sphere`'s), while a surface without one
-    gets the forms of its `_geometry` (`surface.forms` equals `local_geometry`)."""
+    """A user's `_forms` hook is what `pair.rolling_fields`, `pair.velocity`,
+    `pair.relative_curvature` and the chart lift read (their numbers equal
+    `jr.Sphere`'s), while a surface without one gets the forms of its `_geometry`
+    (`surface.forms` equals `local_geometry`)."""
     ball = _FormsBall(jnp.asarray(1.0))
     mine = jr.ContactPair(ball, jr.Plane())
     ref = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
@@ -468,9 +469,13 @@ def test_user_forms_hook_is_what_the_rolling_equations_read():
     assert "forms" in HOOK_CALLS
     np.testing.assert_allclose(fields, ref.rolling_fields(p0), rtol=1e-13, atol=1e-13)
     omega = jnp.array([0.3, -0.2, 0.1])
-    np.testing.assert_allclose(
-        mine.velocity(p0, omega), ref.velocity(p0, omega), rtol=1e-13, atol=1e-13
-    )
+    for method, args in (("velocity", (omega,)), ("relative_curvature", ())):
+        HOOK_CALLS.clear()
+        value = getattr(mine, method)(p0, *args)
+        assert "forms" in HOOK_CALLS, method
+        np.testing.assert_allclose(
+            value, getattr(ref, method)(p0, *args), rtol=1e-13, atol=1e-13
+        )
     curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
     HOOK_CALLS.clear()
     traj = jr.lift(mine, p0, curve, n_save=33, route="chart")
