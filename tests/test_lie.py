@@ -312,6 +312,10 @@ def test_reachability_on_and_off_the_leaf_of_two_equal_balls():
     assert 1e-4 < float(rep_off.residual) < 1e-2
     assert rep_off.result == jr.RESULTS.unreachable
     assert "not on" in str(rep_off)
+    # `throw=True`: the on-leaf target passes, the off-leaf one raises
+    assert bool(jr.reachability(pair, p0, on, throw=True).reachable)
+    with pytest.raises(Exception, match="not on the leaf"):
+        jr.reachability(pair, p0, off, throw=True)
 
 
 def test_reachability_full_rank_is_chow(ball_plane_report):
