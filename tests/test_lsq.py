@@ -239,11 +239,9 @@ def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
     """The refinement's residual reads the end pose alone, so for a ball on a ball
     it integrates the rotation route's quaternion ODE to the end and nothing else
     (`rotation_end_pose`: no saved rows, charts or psi). Its premise, checked here:
-    that end pose is the pose of `jr.lift`'s end config through both routes, at a
-    polyline crossing a chart edge of obj2. And refining perturbed vertices of a
-    polyline whose chart lift ends at pf finds vertices whose independent chart lift
-    ends at pf's pose."""
-    from jaxroll._plan import _search as search
+    that end pose is the pose of `jr.lift`'s end config through the chart route, at
+    a polyline crossing a chart edge of obj2 (the refinement itself: the slow test
+    below)."""
     from jaxroll._rotation_lift import rotation_end_pose
 
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
@@ -265,19 +263,46 @@ def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
 
     free = jnp.array([1, 2, 3])
     v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
-    R, c1, ok = rotation_end_pose(
-        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
-    )
+    R, c1, ok = eqx.filter_jit(
+        lambda v: rotation_end_pose(
+            pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
+        )
+    )(v)
     assert bool(ok)
-    for route in ("chart", "rotation"):
-        p = end(v, route)
-        _, c1_ref, _, _ = pair.contact_frames(p)
-        atol = 1e-9 if FLOAT64 else 1e-3
-        np.testing.assert_allclose(c1, c1_ref, rtol=0, atol=atol)
-        np.testing.assert_allclose(R, pair.pose(p)[:3, :3], rtol=0, atol=atol)
-    if not FLOAT64:
-        return
+    p = end(v, "chart")  # the independent route: chart ODE, chart switches
+    _, c1_ref, _, _ = pair.contact_frames(p)
+    atol = 1e-9 if FLOAT64 else 1e-3
+    np.testing.assert_allclose(c1, c1_ref, rtol=0, atol=atol)
+    np.testing.assert_allclose(R, pair.pose(p)[:3, :3], rtol=0, atol=atol)
 
+
+@pytest.mark.slow
+def test_refinement_of_a_ball_on_a_ball_reaches_the_target():
+    """Refining perturbed vertices of a polyline whose chart lift ends at pf, through
+    `rotation_end_pose`, finds vertices whose independent chart lift ends at pf's
+    pose (the refinement calls `rotation_end_pose` and never `jr.lift`)."""
+    from jaxroll._plan import _search as search
+
+    if not FLOAT64:
+        pytest.skip("float64 tolerances")
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+    p0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
+    v_true = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
+
+    def end(vertices, route):
+        return jr.lift(
+            pair,
+            p0,
+            jr.curves.Polyline(vertices),
+            on="obj2",
+            n_save=2,
+            rtol=1e-11,
+            atol=1e-11,
+            route=route,
+        ).final
+
+    free = jnp.array([1, 2, 3])
+    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
     pf = end(v_true, "chart")
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
@@ -324,16 +349,19 @@ def test_refinement_without_a_rotation_route_reads_the_chart_end_alone():
         pair, p0, jr.curves.Polyline(v), on="obj2", n_save=2, rtol=tol, atol=tol
     )
     assert np.any(np.asarray(traj.final.charts) != np.asarray(p0.charts))
-    end, ok = chart_end_config(
-        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
-    )
+
+    def chart_end(v, max_steps):
+        return chart_end_config(
+            pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=max_steps
+        )
+
+    chart_end = eqx.filter_jit(chart_end)
+    end, ok = chart_end(v, 4096)
     assert bool(ok)
     np.testing.assert_array_equal(end.charts, traj.final.charts)
     np.testing.assert_allclose(end.coords, traj.final.coords, rtol=0, atol=1e-12)
     # a solve that runs out of steps is not ok
-    _, bad = chart_end_config(
-        pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=3
-    )
+    _, bad = chart_end(v, 3)
     assert not bool(bad)
 
     calls, end_fn = [], search.chart_end_config
@@ -343,18 +371,20 @@ def test_refinement_without_a_rotation_route_reads_the_chart_end_alone():
         return end_fn(*args, **kwargs)
 
     search.chart_end_config = spy
-    try:
-        search.refine_polyline(
-            pair,
-            p0,
-            p0,
-            v,
-            jnp.array([1, 2]),
-            rtol=1e-8,
-            atol=1e-8,
-            max_steps=256,
-            n_iter=2,
-        )
+    try:  # traced only: which solve the refinement builds
+        jax.make_jaxpr(
+            lambda v: search.refine_polyline(
+                pair,
+                p0,
+                p0,
+                v,
+                jnp.array([1, 2]),
+                rtol=1e-8,
+                atol=1e-8,
+                max_steps=256,
+                n_iter=2,
+            )
+        )(v)
     finally:
         search.chart_end_config = end_fn
     assert calls
