@@ -650,3 +650,20 @@ class GeodesicCircle(AbstractCurve):
         rho = self.surface.sphere_radius.astype(self.center.dtype)
         value = 2 * jnp.pi * (1 - jnp.cos(self.radius / rho))
         return -value if self.clockwise else value
+
+
+def step_controller(curve, dtype, stepsize_controller, rtol, atol, norm):
+    """`(controller, adaptive)` for integrating along `curve`: `stepsize_controller`
+    (default `diffrax.PIDController(rtol, atol, norm=norm)`), with the curve's
+    `jump_ts` (corners) as clipped steps when it is adaptive, so that the solver
+    steps exactly onto them. Shared by the chart lift and the rotation route."""
+    controller = stepsize_controller
+    if controller is None:
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=norm)
+    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
+    jump_ts = curve.jump_ts
+    if jump_ts is not None and adaptive:
+        controller = diffrax.ClipStepSizeController(
+            controller, jump_ts=jnp.asarray(jump_ts, dtype)
+        )
+    return controller, adaptive

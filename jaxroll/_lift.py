@@ -30,7 +30,7 @@ import optimistix as optx
 from jaxtyping import Array
 
 from ._contact import Config, ContactPair, as_config
-from ._curves import AbstractCurve, _check_user_curve, as_curve
+from ._curves import AbstractCurve, _check_user_curve, as_curve, step_controller
 from ._custom_types import (
     ArrayLikeOrSequence,
     BatchConfigCoords,
@@ -748,18 +748,10 @@ def _chart_solver(curve, dtype, solver, stepsize_controller, adjoint, rtol, atol
         inner = eqx.tree_at(
             lambda s: s.scan_kind, inner, "lax", is_leaf=lambda x: x is None
         )
-    wrapped = _ChartSwitching(inner)
-    jump_ts = curve.jump_ts
-    if stepsize_controller is None:
-        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
-    else:
-        controller = stepsize_controller
-    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
-    if jump_ts is not None and adaptive:
-        controller = diffrax.ClipStepSizeController(
-            controller, jump_ts=jnp.asarray(jump_ts, dtype)
-        )
-    return wrapped, controller, adaptive
+    controller, adaptive = step_controller(
+        curve, dtype, stepsize_controller, rtol, atol, _state_norm
+    )
+    return _ChartSwitching(inner), controller, adaptive
 
 
 def chart_end_config(

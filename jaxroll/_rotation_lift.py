@@ -42,7 +42,13 @@ from jaxtyping import Array
 
 from . import _so3 as so3
 from ._contact import Config, ContactPair
-from ._curves import AbstractCurve, Polyline, _check_user_curve, _segment
+from ._curves import (
+    AbstractCurve,
+    Polyline,
+    _check_user_curve,
+    _segment,
+    step_controller,
+)
 from ._custom_types import ChartIndex
 from ._geometry import singular_tolerance
 from ._misc import safe_norm, wrap_angle
@@ -295,15 +301,9 @@ def _solver_setup(curve, dtype, solver, stepsize_controller, rtol, atol):
     `jump_ts` as clipped steps."""
     if solver is None:
         solver = diffrax.Dopri8() if dtype == jnp.float64 else diffrax.Tsit5()
-    controller = stepsize_controller
-    if controller is None:
-        controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=_state_norm)
-    adaptive = isinstance(controller, diffrax.AbstractAdaptiveStepSizeController)
-    jump_ts = curve.jump_ts
-    if jump_ts is not None and adaptive:
-        controller = diffrax.ClipStepSizeController(
-            controller, jump_ts=jnp.asarray(jump_ts, dtype)
-        )
+    controller, adaptive = step_controller(
+        curve, dtype, stepsize_controller, rtol, atol, _state_norm
+    )
     return solver, controller, adaptive
 
 

@@ -76,47 +76,26 @@ def refine_polyline(pair, p0, pf, vertices, free, *, rtol, atol, max_steps, n_it
     end_pose_only = rotation and not pair.obj2.flat
     chart_end_only = not rotation and not pair.is_disk
 
+    opts = dict(
+        rtol=rtol, atol=atol, max_steps=max_steps, adjoint=diffrax.ForwardMode()
+    )
+
     def residual(x):
-        v = vertices.at[free].set(x.reshape(-1, 2))
-        if chart_end_only:
-            end, ok = chart_end_config(
-                pair,
-                p0,
-                Polyline(v),
-                rtol=rtol,
-                atol=atol,
-                max_steps=max_steps,
-                adjoint=diffrax.ForwardMode(),
-            )
-            r = pose_residual(pair, end, pf_point, pf_rot)
-            return jnp.where(ok, r, 1e3)
+        curve = Polyline(vertices.at[free].set(x.reshape(-1, 2)))
         if end_pose_only:
-            R, c1, ok = rotation_end_pose(
-                pair,
-                p0,
-                Polyline(v),
-                rtol=rtol,
-                atol=atol,
-                max_steps=max_steps,
-                adjoint=diffrax.ForwardMode(),
-            )
+            R, c1, ok = rotation_end_pose(pair, p0, curve, **opts)
             r = jnp.concatenate([c1 - pf_point, rotation_residual(R, pf_rot)])
-            return jnp.where(ok, r, 1e3)
-        traj = lift(
-            pair,
-            p0,
-            Polyline(v),
-            on="obj2",
-            rtol=rtol,
-            atol=atol,
-            n_save=2,
-            max_steps=max_steps,
-            adjoint=diffrax.ForwardMode(),
-            throw=False,
-            route="rotation" if rotation else "auto",
-        )
-        r = pose_residual(pair, traj.final, pf_point, pf_rot)
-        return jnp.where(traj.result == RESULTS.successful, r, 1e3)
+        else:
+            if chart_end_only:
+                end, ok = chart_end_config(pair, p0, curve, **opts)
+            else:
+                traj = lift(
+                    pair, p0, curve, on="obj2", n_save=2, throw=False,
+                    route="rotation" if rotation else "auto", **opts,
+                )  # fmt: skip
+                end, ok = traj.final, traj.result == RESULTS.successful
+            r = pose_residual(pair, end, pf_point, pf_rot)
+        return jnp.where(ok, r, 1e3)
 
     x0 = vertices[free].reshape(-1)
     # Side by side on a 2-core CPU (fresh processes, no cache), the first plan of an
