@@ -235,6 +235,33 @@ def test_refinement_program_holds_one_copy_of_the_lift():
     assert refine_loops <= lift_loops + 1, (lift_loops, refine_loops)
 
 
+# A ball on a ball of radius 2 and a polyline on obj2 that crosses a chart edge;
+# its free vertices perturbed.
+_BALLS = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
+_BB_P0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
+_BB_TRUE = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
+_BB_FREE = jnp.array([1, 2, 3])
+_BB_V = _BB_TRUE.at[_BB_FREE].add(
+    jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]])
+)
+_BB_TOL = 1e-11 if FLOAT64 else 1e-6
+
+
+def _bb_chart_end(vertices):
+    """The end config of the chart lift (the independent route: chart ODE, chart
+    switches) of the ball-ball polyline `vertices`."""
+    return jr.lift(
+        _BALLS,
+        _BB_P0,
+        jr.curves.Polyline(vertices),
+        on="obj2",
+        n_save=2,
+        rtol=_BB_TOL,
+        atol=_BB_TOL,
+        route="chart",
+    ).final
+
+
 def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
     """The refinement's residual reads the end pose alone, so for a ball on a ball
     it integrates the rotation route's quaternion ODE to the end and nothing else
@@ -244,32 +271,14 @@ def test_refinement_of_a_ball_on_a_ball_reads_the_rotation_route():
     below)."""
     from jaxroll._rotation_lift import rotation_end_pose
 
-    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
-    p0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
-    v_true = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
-    tol = 1e-11 if FLOAT64 else 1e-6
-
-    def end(vertices, route):
-        return jr.lift(
-            pair,
-            p0,
-            jr.curves.Polyline(vertices),
-            on="obj2",
-            n_save=2,
-            rtol=tol,
-            atol=tol,
-            route=route,
-        ).final
-
-    free = jnp.array([1, 2, 3])
-    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
+    pair, tol = _BALLS, _BB_TOL
     R, c1, ok = eqx.filter_jit(
         lambda v: rotation_end_pose(
-            pair, p0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
+            pair, _BB_P0, jr.curves.Polyline(v), rtol=tol, atol=tol, max_steps=4096
         )
-    )(v)
+    )(_BB_V)
     assert bool(ok)
-    p = end(v, "chart")  # the independent route: chart ODE, chart switches
+    p = _bb_chart_end(_BB_V)
     _, c1_ref, _, _ = pair.contact_frames(p)
     atol = 1e-9 if FLOAT64 else 1e-3
     np.testing.assert_allclose(c1, c1_ref, rtol=0, atol=atol)
@@ -285,31 +294,14 @@ def test_refinement_of_a_ball_on_a_ball_reaches_the_target():
 
     if not FLOAT64:
         pytest.skip("float64 tolerances")
-    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
-    p0 = Config(jnp.array([0.1, 0.2, 0.3, -0.2, 0.5]))
-    v_true = jnp.array([[0.3, -0.2], [1.2, 0.4], [0.2, 2.9], [0.8, 0.5], [0.1, 0.9]])
-
-    def end(vertices, route):
-        return jr.lift(
-            pair,
-            p0,
-            jr.curves.Polyline(vertices),
-            on="obj2",
-            n_save=2,
-            rtol=1e-11,
-            atol=1e-11,
-            route=route,
-        ).final
-
-    free = jnp.array([1, 2, 3])
-    v = v_true.at[free].add(jnp.array([[0.05, -0.04], [-0.03, 0.06], [0.04, 0.03]]))
-    pf = end(v_true, "chart")
+    pair = _BALLS
+    pf = _bb_chart_end(_BB_TRUE)
     _, pf_point, _, _ = pair.contact_frames(pf)
     pf_rot = pair.pose(pf, check=False)[:3, :3]
     gap = lambda vertices: search.pose_residual(
-        pair, end(vertices, "chart"), pf_point, pf_rot
+        pair, _bb_chart_end(vertices), pf_point, pf_rot
     )
-    assert float(jnp.max(jnp.abs(gap(v)))) > 0.01  # a real gap to close
+    assert float(jnp.max(jnp.abs(gap(_BB_V)))) > 0.01  # a real gap to close
     calls, lift, end_pose = [], search.lift, search.rotation_end_pose
 
     def spy(name, fn):
@@ -323,8 +315,9 @@ def test_refinement_of_a_ball_on_a_ball_reaches_the_target():
     search.rotation_end_pose = spy("end pose", end_pose)
     try:
         refined, res = search.refine_polyline(
-            pair, p0, pf, v, free, rtol=1e-10, atol=1e-10, max_steps=1024, n_iter=64
-        )
+            pair, _BB_P0, pf, _BB_V, _BB_FREE, rtol=1e-10, atol=1e-10,
+            max_steps=1024, n_iter=64,
+        )  # fmt: skip
     finally:
         search.lift, search.rotation_end_pose = lift, end_pose
     assert calls and set(calls) == {"end pose"}, calls
