@@ -35,6 +35,7 @@ never different.
 import dataclasses
 import enum
 import functools
+import gc
 import hashlib
 import importlib.metadata
 import logging
@@ -292,6 +293,19 @@ _KNOWN_CUSTOM_CALLS = frozenset(
 _ARRAY = object()
 _LOG = logging.getLogger("jaxroll.stored")
 
+# Why a stored program's call pauses the cyclic garbage collector. Tracing and
+# lowering allocate hundreds of thousands of Python objects (a first ellipsoid plan:
+# about 5·10^5 net), so the collector's gen-0 threshold (700 allocations) fires
+# thousands of times, and each older-generation pass walks every live object of the
+# process (JAX, jaxroll and the user's, 2-3·10^5 after `import jaxroll`). Paused
+# for the call and enabled again after it, the same first calls took 10-20 % less
+# (first ball-plane plan 3.8 -> 3.1 s, ellipsoid 16 -> 14 s, medians, 2-core CPU),
+# with the same peak memory (763 -> 773 MB): a trace leaves little cyclic garbage,
+# and what it leaves is collected by the first pass after the call. A compiled
+# program's run allocates next to nothing, so later calls are unaffected. The
+# collector is only re-enabled by the call that paused it (nested programs and
+# callers that disabled it themselves are left as they are).
+
 
 def _weak(a) -> bool:
     return bool(getattr(a, "weak_type", False))
@@ -347,6 +361,16 @@ def stored_program(fn: Callable) -> Callable:
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        # the cyclic garbage collector paused for the call: why, after `_LOG` above
+        if not gc.isenabled():
+            return _call(*args, **kwargs)
+        gc.disable()
+        try:
+            return _call(*args, **kwargs)
+        finally:
+            gc.enable()
+
+    def _call(*args, **kwargs):
         folder = _store_dir()
         if folder is None or jax.config.jax_disable_jit:
             return fn(*args, **kwargs)

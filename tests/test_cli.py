@@ -515,6 +515,30 @@ def test_entry_point_error_is_one_line(tmp_path):
     assert proc.stdout == ""
 
 
+def test_console_command_freezes_its_imports_and_exits_with_the_code(monkeypatch):
+    # `run` (the console script, `python -m jaxroll`) is `main` in its own process:
+    # it exits with main's code and moves the objects of its imports, and what is
+    # left at exit, out of the garbage collector's reach; `main` alone never does.
+    import gc
+
+    freezes = []
+    monkeypatch.setattr(gc, "freeze", lambda: freezes.append(len(sys.modules)))
+    monkeypatch.setattr(_cli, "_OWN_PROCESS", False)
+    assert _cli.main(["holonomy", "--radius", "0.3"]) == 0
+    assert freezes == []
+    for argv, code, n in (
+        (["holonomy", "--radius", "0.3"], 0, 2),
+        (["holonomy", "--bogus"], 2, 1),
+    ):
+        freezes.clear()
+        monkeypatch.setattr(sys, "argv", ["jaxroll", *argv])
+        with pytest.raises(SystemExit) as e:
+            _cli.run()
+        assert e.value.code == code
+        # after the imports (jax configured) and at exit; an argument error comes first
+        assert len(freezes) == n and "jaxroll" in sys.modules
+
+
 def test_demo_writes_png_and_plan(tmp_path):
     # The command's own compilation cache (as `jaxroll demo` uses it), so later runs
     # of the suite start warm without pytest's cache plugin.

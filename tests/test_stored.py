@@ -4,6 +4,8 @@ tracing them again. A recalled program must return what the program as written
 returns; calls that cannot be recalled safely (user functions in the arguments,
 tracers, host callbacks) must run as written and store nothing."""
 
+import gc
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -91,6 +93,43 @@ def test_toy_program_is_stored_once_per_structure(store, monkeypatch):
     assert exports.n == 4
     _assert_same(out, _toy.program(x3 + 1.0, 2.0, "a"))
     assert out["label"] == "a" and out["none"] is None and out["n"] == 3
+
+
+def test_the_collector_is_paused_for_a_call_only(store):
+    # A stored program's call pauses Python's cyclic garbage collector (tracing
+    # allocates ~1e5 objects) and leaves it as it found it: enabled again after the
+    # call, also after an error; a caller's own `gc.disable()` is kept, and a nested
+    # program does not re-enable it for its outer one.
+    seen = []
+
+    @_stored.stored_program
+    @eqx.filter_jit
+    def inner(x):
+        seen.append(("inner", gc.isenabled()))
+        return 2.0 * x
+
+    @_stored.stored_program
+    @eqx.filter_jit
+    def outer(x, fail: bool):
+        if fail:
+            raise ValueError("bad input at trace time")
+        y = inner(x)
+        seen.append(("outer after inner", gc.isenabled()))
+        return y + 1.0
+
+    assert gc.isenabled()
+    np.testing.assert_allclose(outer(jnp.arange(3.0), False), [1.0, 3.0, 5.0])
+    assert seen == [("inner", False), ("outer after inner", False)]
+    assert gc.isenabled()
+    with pytest.raises(ValueError, match="bad input"):
+        outer(jnp.arange(3.0), True)
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        np.testing.assert_allclose(outer(jnp.arange(3.0) + 1, False), [3.0, 5.0, 7.0])
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
 
 
 def test_no_store_without_the_cache(tmp_path):

@@ -22,6 +22,7 @@ share (errors, numbers, surface specs, configurations, configuration files).
 """
 
 import argparse
+import gc
 import os
 import re
 import sys
@@ -336,6 +337,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return EXIT_USAGE
         configure_jax(use_cache=not args.no_cache)
+        if _OWN_PROCESS:
+            gc.freeze()  # jax, jaxroll and the libraries imported: see `run`
         return int(args.func(args) or 0)
     except SystemExit as e:  # --help, --version
         return e.code if isinstance(e.code, int) else 0
@@ -363,5 +366,27 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
 
 
+_OWN_PROCESS = False
+
+
+def run() -> None:
+    """The `jaxroll` console command (and `python -m jaxroll`): `main()` in a
+    process of its own, exiting with its code.
+
+    Being the whole process, it moves the objects of its imports (about 2·10^5: jax,
+    jaxroll, the libraries) out of reach of the cyclic garbage collector
+    (`gc.freeze`) once they are imported, and everything left before it exits: the
+    collector no longer walks them on every older-generation pass, nor again and
+    again while the interpreter tears its modules down at exit. A warm
+    `jaxroll demo` spent about 0.4 s of its 3.5 s in that exit alone (2-core CPU). The
+    objects are freed with the process; files are closed by then (`main` writes
+    each file whole). `main` called by other code (the tests) changes nothing."""
+    global _OWN_PROCESS
+    _OWN_PROCESS = True
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
