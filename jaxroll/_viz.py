@@ -55,9 +55,13 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path) -> None:
+def _save(fig, path, *, tight: bool = True) -> None:
+    """Save `fig` at `path` (if given); `tight`: crop to the drawn content (another
+    full drawing of the figure), for figures not laid out in advance."""
     if path is not None:
-        fig.savefig(os.fspath(path), dpi=fig.dpi, bbox_inches="tight")
+        fig.savefig(
+            os.fspath(path), dpi=fig.dpi, bbox_inches="tight" if tight else None
+        )
 
 
 # ----------------------------------------------------------------- plan data
@@ -428,6 +432,10 @@ def contact_curve(pair, plan, body: str = "obj1", *, ax=None, path=None):
         else np.stack([X.ravel(), Y.ravel(), Z.ravel()], -1)
     )
     _set_equal_3d(ax, all_pts)
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # fewer ticks: no overlapping labels
+        axis.set_major_locator(MaxNLocator(5))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
@@ -502,8 +510,24 @@ def plan_figure(pair, plan, *, path=None, title: str | None = None):
     plt = _pyplot()
     curved2 = not _is_flat(pair.obj2)
     ncols = 3 if curved2 else 2
-    fig = plt.figure(figsize=(5.2 * ncols, 8.5))
-    grid = fig.add_gridspec(3, ncols, height_ratios=[3.2, 1, 1])
+    width, height = 5.2 * ncols, 8.5
+    fig = plt.figure(figsize=(width, height))
+    # Margins fixed in inches (room for the two-line trace title, a suptitle, the
+    # axis labels and the 3-d tick labels) instead of `tight_layout` and a cropped
+    # save, which each draw the whole figure once more: about 0.2 s of a warm
+    # `jaxroll demo`'s 3 s.
+    top = (1.0 if title else 0.6) / height
+    grid = fig.add_gridspec(
+        3,
+        ncols,
+        height_ratios=[3.2, 1, 1],
+        left=0.8 / width,
+        right=1.0 - 0.35 / width,
+        bottom=0.55 / height,
+        top=1.0 - top,
+        hspace=0.5,
+        wspace=0.25 * 2 / ncols,
+    )
     plane_trace(plan, pair, ax=fig.add_subplot(grid[0, 0]))
     contact_curve(pair, plan, "obj1", ax=fig.add_subplot(grid[0, 1], projection="3d"))
     if curved2:
@@ -515,8 +539,7 @@ def plan_figure(pair, plan, *, path=None, title: str | None = None):
     time_series(plan, pair, axes=(ax_psi, ax_in))
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    _save(fig, path)
+    _save(fig, path, tight=False)
     return fig
 
 

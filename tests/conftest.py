@@ -12,6 +12,7 @@ first imported, hence here and not in a fixture.
 one across its pytest invocations).
 """
 
+import gc
 import os
 import sys
 
@@ -54,6 +55,15 @@ if CACHE:
 
 from hypothesis import settings  # noqa: E402
 
+import jaxroll  # noqa: E402, F401
+
+# The objects of the imports (jax, jaxroll and its libraries, pytest, hypothesis:
+# ~3·10^5) moved out of the cyclic garbage collector's reach, as `jaxroll`'s console
+# command does (`jaxroll._cli.run`): the suite traces thousands of programs, and each
+# older-generation collection would walk all of them again. jaxroll's stored programs
+# pause the collector during their own calls; this covers the rest of the tests.
+gc.freeze()
+
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=30)
 settings.register_profile("dev", deadline=None, max_examples=15)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
@@ -82,7 +92,5 @@ def _release_compiled_programs():
     per module keeps the process small; programs shared within a module stay shared.
     """
     yield
-    import gc
-
     jax.clear_caches()
     gc.collect()

@@ -130,13 +130,42 @@ def test_time_series(plan):
     assert np.allclose(wx.get_xdata(), np.linspace(0, 1, N))
 
 
+def _inside_figure(fig) -> None:
+    """Every drawn artist (titles, labels, 3-d tick labels, legends) lies within the
+    figure, and none reaches into another axes' panel: what `tight_layout` would have ensured,
+    checked on the fixed margins that replace it."""
+    from PIL import Image  # noqa: F401  (matplotlib's PNG writer needs pillow)
+
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    w, h = fig.bbox.width, fig.bbox.height
+    for ax in fig.axes:
+        box = ax.get_tightbbox(renderer)
+        assert box.x0 >= -1 and box.y0 >= -1, (ax.get_title(), box)
+        assert box.x1 <= w + 1 and box.y1 <= h + 1, (ax.get_title(), box)
+    # no axes' labels or titles reach into another's panel
+    for a in fig.axes:
+        for b in fig.axes:
+            if a is not b:
+                outer, panel = a.get_tightbbox(renderer), b.get_window_extent(renderer)
+                assert not outer.overlaps(panel), (a.get_title(), b.get_title())
+
+
 def test_plan_figure_panels(plan, tmp_path):
+    from PIL import Image
+
     fig = viz.plan_figure(BALL, plan, path=tmp_path / "p.png")
     assert len(fig.axes) == 4  # trace, ball in 3-d, psi, inputs
+    _inside_figure(fig)
+    # saved uncropped: the figure's own size in pixels
+    with Image.open(tmp_path / "p.png") as im:
+        assert im.size == (round(fig.bbox.width), round(fig.bbox.height))
     pair2 = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
-    fig = viz.plan_figure(pair2, straight_roll(pair2))
+    fig = viz.plan_figure(pair2, straight_roll(pair2), title="a ball on a ball\nof 2")
     assert len(fig.axes) == 5  # and obj2 in 3-d, as it is curved
     assert "obj2" in fig.axes[2].get_title()
+    _inside_figure(fig)
+    assert fig.get_tightbbox(fig.canvas.get_renderer()).y1 <= fig.bbox.height + 1
 
 
 def test_loaded_plan_draws(plan, tmp_path):
