@@ -73,10 +73,16 @@ def test_open_loop_is_refused():
     `RESULTS.not_closed`'s message, or gives NaN with `throw=False`; the same loop
     closed still gives the closed form -2 pi (1 - cos r)."""
     r = 0.5
-    closed = curves.UserCurve(small_circle, (jnp.asarray(r), jnp.asarray(0.0)))
-    arc = curves.UserCurve(
-        lambda t, params: small_circle(0.9 * t, params),
-        (jnp.asarray(r), jnp.asarray(0.0)),
+
+    def part_of_circle(t, params):  # the first `fraction` of the circle
+        radius, chart, fraction = params
+        return small_circle(fraction * t, (radius, chart))
+
+    # one function for both curves, so the closed and the open loop share each
+    # program (the closing check is a value in it, not a trace-time decision)
+    closed, arc = (
+        curves.UserCurve(part_of_circle, tuple(map(jnp.asarray, (r, 0.0, fraction))))
+        for fraction in (1.0, 0.9)
     )
     p0 = jr.Config(jnp.concatenate([closed(jnp.zeros(())), jnp.zeros(3)]))
     holonomy = eqx.filter_jit(
