@@ -23,7 +23,7 @@ from ._rank import (
     static_charts,
 )
 from ._results import RESULTS, result_message, status_result
-from ._stored import stored_program
+from ._stored import one_shot_program
 
 # ------------------------------------------------------------------ reachability
 
@@ -183,8 +183,7 @@ def reachability(
     )
 
 
-@stored_program
-@eqx.filter_jit
+@one_shot_program  # one search per verdict: compiled for a short compile
 def _leaf_search(pair, idx, depth, coords0, charts0, target, t0, ode_steps):
     # `charts0`: a tuple of ints (static: the brackets dispatch to those charts
     # directly) or a traced (2,) array.

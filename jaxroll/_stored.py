@@ -52,7 +52,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-__all__ = ["stored_program"]
+__all__ = ["ONE_SHOT_COMPILE", "one_shot_program", "stored_program"]
 
 _SUBDIR = "programs"
 _FORMAT = 1
@@ -214,12 +214,13 @@ def _write(path: Path, payload: bytes) -> None:
         raise
 
 
-def _recall_from(payload: bytes) -> _Recall:
+def _recall_from(payload: bytes, compiler_options: dict | None) -> _Recall:
     record = pickle.loads(payload)
     if record.get("format") != _FORMAT:
         raise ValueError("stored program of another format")
     exported = jax.export.deserialize(bytearray(record["exported"]))
-    return _Recall(jax.jit(exported.call), record["out_structure"])
+    call = jax.jit(exported.call, compiler_options=compiler_options)
+    return _Recall(call, record["out_structure"])
 
 
 def _export(fn, treedef, statics, arrays):
@@ -311,7 +312,7 @@ def _weak(a) -> bool:
     return bool(getattr(a, "weak_type", False))
 
 
-def _load_or_export(name, fn, path: Path, treedef, statics, arrays):
+def _load_or_export(name, fn, path: Path, treedef, statics, arrays, options):
     """The `_Recall` of one call: read from `path`, else exported now and written
     there; None where the program cannot be stored (then `path.none` records it, so
     that later processes do not try to export it again)."""
@@ -320,7 +321,7 @@ def _load_or_export(name, fn, path: Path, treedef, statics, arrays):
         return None
     if path.exists():
         try:
-            return _recall_from(path.read_bytes())
+            return _recall_from(path.read_bytes(), options)
         except Exception as e:  # a file of another version, or damaged
             _LOG.debug("%s: cannot read %s: %r", name, path, e)
     try:
@@ -333,7 +334,7 @@ def _load_or_export(name, fn, path: Path, treedef, statics, arrays):
                 "out_structure": structure,
             }
         )
-        recall = _recall_from(payload)
+        recall = _recall_from(payload, options)
     except _NotExportable as e:
         _LOG.debug("%s: not stored: %s", name, e)
         try:
@@ -352,12 +353,30 @@ def _load_or_export(name, fn, path: Path, treedef, statics, arrays):
     return recall
 
 
-def stored_program(fn: Callable) -> Callable:
+def stored_program(
+    fn: Callable | None = None,
+    *,
+    compiler_options: dict | None = None,
+    nested: Callable | None = None,
+) -> Callable:
     """Wrap an `eqx.filter_jit`-ed jaxroll program so that, with the compilation cache
     on, it is exported and stored on its first call and recalled without tracing in
     later processes (see the module docstring for when a call is stored). The wrapper
-    returns what `fn` returns, computed by the same XLA program."""
+    returns what `fn` returns, computed by the same XLA program.
+
+    `compiler_options`: XLA's options for compiling the recalled program; the same
+    as `fn`'s own `jax.jit` options (see `one_shot_program`, which sets both).
+    `nested`: the same program without them, for calls inside another trace (the
+    user's `jit`, `vmap`, `grad`, and the export here), where JAX accepts compiler
+    options only on the outermost `jit`."""
+    if fn is None:
+        return functools.partial(
+            stored_program, compiler_options=compiler_options, nested=nested
+        )
+    nested = fn if nested is None else nested
     name = f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}"
+    options = dict(compiler_options) if compiler_options else None
+    options_text = repr(sorted(options.items())) if options else ""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -370,13 +389,20 @@ def stored_program(fn: Callable) -> Callable:
         finally:
             gc.enable()
 
+    def as_written(args, kwargs, leaves=None):
+        if nested is not fn:
+            leaves = jax.tree.leaves((args, kwargs)) if leaves is None else leaves
+            if any(isinstance(x, jax.core.Tracer) for x in leaves):
+                return nested(*args, **kwargs)
+        return fn(*args, **kwargs)
+
     def _call(*args, **kwargs):
         folder = _store_dir()
         if folder is None or jax.config.jax_disable_jit:
-            return fn(*args, **kwargs)
+            return as_written(args, kwargs)
         leaves, treedef = jax.tree.flatten((args, kwargs))
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return fn(*args, **kwargs)
+            return nested(*args, **kwargs)
         arrays = [x for x in leaves if _is_array(x)]
         statics = [_ARRAY if _is_array(x) else x for x in leaves]
         try:
@@ -387,14 +413,14 @@ def stored_program(fn: Callable) -> Callable:
             )
         except _Unsafe as e:
             _LOG.debug("%s: not stored, static part %r", name, e.args[0])
-            return fn(*args, **kwargs)
+            return as_written(args, kwargs, leaves)
         avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
         config = (
             bool(jax.config.jax_enable_x64),
             str(jax.config.jax_numpy_rank_promotion),
             jax.default_backend(),
         )
-        mem_key = (name, static_text, avals, config, str(folder))
+        mem_key = (name, static_text, avals, config, options_text, str(folder))
         with _LOCK:
             if mem_key not in _MEMORY:
                 digest = hashlib.sha256(
@@ -403,7 +429,13 @@ def stored_program(fn: Callable) -> Callable:
                     ).encode()
                 ).hexdigest()
                 _MEMORY[mem_key] = _load_or_export(
-                    name, fn, folder / f"{digest}.bin", treedef, statics, arrays
+                    name,
+                    nested,  # traced inside the export's own `jax.jit`
+                    folder / f"{digest}.bin",
+                    treedef,
+                    statics,
+                    arrays,
+                    options,
                 )
             recall = _MEMORY[mem_key]
         if recall is None:  # cannot be stored: run as written
@@ -416,4 +448,32 @@ def stored_program(fn: Callable) -> Callable:
     if hasattr(fn, "lower"):
         wrapper.lower = fn.lower
     wrapper.program = fn
+    wrapper.compiler_options = options
     return wrapper
+
+
+# XLA's options for a program that a call runs once, or a few times, and whose run
+# is short next to its compile: the CPU backend's LLVM optimisation level 0. Measured
+# in fresh processes (2-core CPU, cache off), default level -> level 0:
+#
+#   program                        first call (trace + compile + run)   later runs
+#   `_ball_plan` (ball-plane plan)       4.28 -> 3.69 s            3.4 -> 3.8 ms
+#   `_polyline_plan` (ellipsoid)         4.90 -> 3.98 s             11 -> 18 ms
+#   `_polyline_plan` (ball on ball)      4.16 -> 3.57 s            7.2 -> 9.9 ms
+#   `_leaf_search` (equal balls)         4.08 -> 2.40 s             97 -> 115 ms
+#
+# Not for the programs whose runs are what users wait for: the refinement ran 7x
+# slower (0.22 -> 1.64 s per ellipsoid plan), the batched growth vectors and lifts
+# 2-3x. The option is a compile-time choice of the program's machine code only:
+# the same operations, the same results to rounding.
+ONE_SHOT_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def one_shot_program(fn: Callable) -> Callable:
+    """`stored_program(eqx.filter_jit(fn))`, compiled with `ONE_SHOT_COMPILE`: for a
+    program that each public call runs once, where the compile is most of the time."""
+    return stored_program(
+        eqx.filter_jit(fn, compiler_options=ONE_SHOT_COMPILE),
+        compiler_options=ONE_SHOT_COMPILE,
+        nested=eqx.filter_jit(fn),
+    )

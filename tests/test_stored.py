@@ -132,6 +132,61 @@ def test_the_collector_is_paused_for_a_call_only(store):
         gc.enable()
 
 
+@_stored.one_shot_program
+def _one_shot_toy(x, scale: float):
+    return {"y": jnp.cumsum(jnp.sin(x) * scale), "scale": scale}
+
+
+def test_one_shot_programs_compile_fast_and_nest(store, monkeypatch):
+    # `one_shot_program`: XLA's optimisation level 0 for programs run once per call.
+    # The same values as the program compiled by default (to rounding); callable
+    # inside the user's jit, vmap and grad (where JAX refuses compiler options on an
+    # inner jit: the program without them runs there); exported, stored and recalled
+    # with the options.
+    x = jnp.linspace(0.0, 2.0, 7)
+    default = eqx.filter_jit(lambda x, s: jnp.cumsum(jnp.sin(x) * s))(x, 3.0)
+    recalls = []
+    real = _stored._recall_from
+    monkeypatch.setattr(
+        _stored, "_recall_from", lambda p, o: recalls.append(o) or real(p, o)
+    )
+    out = _one_shot_toy(x, 3.0)
+    np.testing.assert_allclose(out["y"], default, rtol=1e-14, atol=1e-14)
+    assert out["scale"] == 3.0 and recalls == [_stored.ONE_SHOT_COMPILE]
+    np.testing.assert_allclose(
+        jax.jit(lambda x: _one_shot_toy(x, 3.0)["y"])(x), default, rtol=1e-14
+    )
+    np.testing.assert_allclose(
+        jax.vmap(lambda x: _one_shot_toy(x, 3.0)["y"])(x[None]), default[None]
+    )
+    g = jax.grad(lambda x: _one_shot_toy(x, 3.0)["y"][-1])(x)
+    np.testing.assert_allclose(g, 3.0 * jnp.cos(x), rtol=1e-13)
+    # without the cache too: the options-compiled program eagerly, nested inside
+    jax.config.update("jax_compilation_cache_dir", None)
+    np.testing.assert_allclose(_one_shot_toy(x, 2.0)["y"], default * 2 / 3, rtol=1e-14)
+    np.testing.assert_allclose(
+        jax.jit(lambda x: _one_shot_toy(x, 2.0)["y"])(x), default * 2 / 3, rtol=1e-14
+    )
+
+
+def test_which_programs_are_one_shot():
+    # a plan's final lift, a single ball-plane plan and the leaf search run once per
+    # public call; the refinement, the batched plans, the growth chunks and the lift
+    # are what users wait for when they run them many times, so keep XLA's default
+    from jaxroll import _lift, _rank, _reach
+    from jaxroll._plan import _plan, _search
+
+    quick = (_plan._polyline_plan, _plan._ball_plan, _reach._leaf_search)
+    optimised = (
+        _search.refine_batch,
+        _plan._ball_plan_many,
+        _rank._growth_chunk,
+        _lift._lift_program,
+    )
+    assert all(p.compiler_options == _stored.ONE_SHOT_COMPILE for p in quick)
+    assert all(p.compiler_options is None for p in optimised)
+
+
 def test_no_store_without_the_cache(tmp_path):
     assert not jax.config.jax_compilation_cache_dir
     _toy(jnp.ones(3), 2.0, "a")

@@ -38,7 +38,7 @@ from .._misc import safe_norm
 from .._progress import Progress, as_meter
 from .._reach import reachability
 from .._results import RESULTS, result_message, status_result
-from .._stored import stored_program
+from .._stored import one_shot_program, stored_program
 from .._types import (
     Plan,
     Segment,
@@ -178,10 +178,11 @@ def _searched_plan(
         return _polyline_plan(pair, p0, pf, v, layout, options)
 
 
-@stored_program
-@eqx.filter_jit
+@one_shot_program
 def _polyline_plan(pair, p0, pf, vertices, layout, options) -> Plan:
-    """`_lifted_plan` compiled; `layout` and `options` are static."""
+    """`_lifted_plan` compiled; `layout` and `options` are static. Run once per plan
+    (the final lift of the searched polylines), so compiled for a short compile
+    (`ONE_SHOT_COMPILE`)."""
     return _lifted_plan(pair, p0, pf, vertices, layout, None, options)
 
 
@@ -373,9 +374,10 @@ def _ball_plan_one(planner, pair, p0, pf, meter) -> Plan:
     )
 
 
-@stored_program
-@eqx.filter_jit
+@one_shot_program
 def _ball_plan(planner, pair, p0, pf, meter) -> Plan:
+    # one plan per call: compiled for a short compile (`ONE_SHOT_COMPILE`); the
+    # batched `_ball_plan_many` keeps XLA's default optimisation
     return _ball_plan_one(planner, pair, p0, pf, meter)
 
 
