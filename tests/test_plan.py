@@ -683,3 +683,36 @@ def test_shooting_planner_on_ball_plane():
     assert np.abs(res.trajectory.poses[-1] - BALL.pose(pf)).max() < 1e-7
     chk = jr.pose_check(BALL, res.trajectory, res.corner_ts)
     assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
+
+
+def test_shooting_candidates_keep_the_ends_and_the_box():
+    # The shooting planner's random starts (one compiled program for every round):
+    # each candidate starts and ends exactly at the straight segment's ends (u2 of
+    # p0 and of the target), its interior vertices are the segment plus N(0, span^2)
+    # noise clipped to the box; rounds differ, and one seed gives the same rounds.
+    from jaxroll._plan._plan import _shooting_candidates
+
+    a, b = np.array([0.1, 0.2]), np.array([0.35, -0.7])
+    straight = a + np.linspace(0, 1, 6)[:, None] * (b - a)
+    straight[-1] = b
+    box = np.array([[-0.3, -0.9], [0.5, 1.0]])
+    span = np.asarray(0.4)
+    rounds = [
+        np.asarray(
+            _shooting_candidates(0, np.asarray(r, np.int32), n, straight, span, box)
+        )
+        for r, n in ((0, 1), (1, 64), (2, 64))
+    ]
+    assert [c.shape for c in rounds] == [(1, 6, 2), (64, 6, 2), (64, 6, 2)]
+    for c in rounds:
+        assert (c[:, 0] == a).all() and (c[:, -1] == b).all()
+        assert (c[:, 1:-1] >= box[0]).all() and (c[:, 1:-1] <= box[1]).all()
+    assert not np.allclose(rounds[1], rounds[2])
+    again = _shooting_candidates(0, np.asarray(2, np.int32), 64, straight, span, box)
+    np.testing.assert_array_equal(np.asarray(again), rounds[2])
+    # the unclipped interior noise has the standard deviation span (64 x 4 x 2 draws)
+    inner = np.concatenate([c[:, 1:-1] for c in rounds[1:]]) - straight[1:-1]
+    free = (inner > box[0] - straight[1:-1] + 1e-12) & (
+        inner < box[1] - straight[1:-1] - 1e-12
+    )
+    assert abs(np.std(inner[free]) / 0.4 - 1) < 0.25

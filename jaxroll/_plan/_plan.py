@@ -454,6 +454,17 @@ class ConvexPlanePlanner(AbstractPlanner):
         )
 
 
+@eqx.filter_jit
+def _shooting_candidates(seed: int, r, size: int, straight, span, box):
+    """`size` random perturbations (round `r`'s PRNG key from `seed`) of the
+    interior vertices of `straight` (k + 2, 2), clipped to `box` = (lo, hi)."""
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), r)
+    noise = span * jax.random.normal(key, (size,) + straight.shape, straight.dtype)
+    noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
+    cands = jnp.clip(straight[None] + noise, box[0][None, None], box[1][None, None])
+    return cands.at[:, 0].set(straight[0]).at[:, -1].set(straight[-1])
+
+
 class ShootingPlanner(AbstractPlanner):
     """Shooting for any pair (Li & Canny 1990, section 3's controllability makes a
     path exist; docs/math.md section 7 for the search): first `jr.reachability` decides
@@ -506,21 +517,23 @@ class ShootingPlanner(AbstractPlanner):
         else:
             b = pair.obj2.transition(pf.u2, int(pf.chart2), chart2)
         k = self.n_vertices
-        ts = jnp.linspace(0.0, 1.0, k + 2, dtype=dtype)
+        # the straight segment and the box on the host, the perturbations in one
+        # compiled program (eagerly, each of their dozen operations compiled alone)
+        a, b = np.asarray(a, dtype), np.asarray(b, dtype)
+        ts = np.linspace(0.0, 1.0, k + 2, dtype=dtype)
         straight = a[None, :] + ts[:, None] * (b - a)[None, :]
+        straight[-1] = b  # exactly the target's u2
         lo, hi = pair.obj2.domain(chart2)
-        span = min(1.0, 0.2 * min(hi[0] - lo[0], hi[1] - lo[1]))
-        lo_a, hi_a = jnp.asarray(lo, dtype) + 0.05, jnp.asarray(hi, dtype) - 0.05
+        span = np.asarray(min(1.0, 0.2 * min(hi[0] - lo[0], hi[1] - lo[1])), dtype)
+        box = np.asarray([lo, hi], dtype) + np.asarray([[0.05], [-0.05]], dtype)
 
         def make(r):
             # Round 0: one candidate alone (cheaper than a batch, see
             # ConvexPlanePlanner); then batches of `restarts`.
-            key = jax.random.fold_in(jax.random.PRNGKey(self.seed), r)
             size = 1 if r == 0 else self.restarts
-            noise = span * jax.random.normal(key, (size, k + 2, 2), dtype)
-            noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
-            cands = jnp.clip(straight[None] + noise, lo_a[None, None], hi_a[None, None])
-            return cands.at[:, 0].set(a).at[:, -1].set(b)
+            return _shooting_candidates(
+                self.seed, np.asarray(r, np.int32), size, straight, span, box
+            )
 
         layout = (("shooting", k + 2),)
         return _searched_plan(
