@@ -461,6 +461,8 @@ def stored_program(
 #   `_polyline_plan` (ellipsoid)         4.90 -> 3.98 s             11 -> 18 ms
 #   `_polyline_plan` (ball on ball)      4.16 -> 3.57 s            7.2 -> 9.9 ms
 #   `_leaf_search` (equal balls)         4.08 -> 2.40 s             97 -> 115 ms
+#   `equivalent_ball_candidates`         2.39 -> 1.84 s            0.4 -> 0.6 ms
+#   `middle_radius`                      0.38 -> 0.29 s            0.2 -> 0.2 ms
 #
 # Not for the programs whose runs are what users wait for: the refinement ran 7x
 # slower (0.22 -> 1.64 s per ellipsoid plan), the batched growth vectors and lifts

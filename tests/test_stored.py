@@ -170,13 +170,19 @@ def test_one_shot_programs_compile_fast_and_nest(store, monkeypatch):
 
 
 def test_which_programs_are_one_shot():
-    # a plan's final lift, a single ball-plane plan and the leaf search run once per
-    # public call; the refinement, the batched plans, the growth chunks and the lift
+    # a plan's final lift, a single ball-plane plan, the leaf search and the convex
+    # planner's start (its radius and its ball polylines) run once per public call; the refinement, the batched plans, the growth chunks and the lift
     # are what users wait for when they run them many times, so keep XLA's default
     from jaxroll import _lift, _rank, _reach
     from jaxroll._plan import _plan, _search
 
-    quick = (_plan._polyline_plan, _plan._ball_plan, _reach._leaf_search)
+    quick = (
+        _plan._polyline_plan,
+        _plan._ball_plan,
+        _reach._leaf_search,
+        _search.equivalent_ball_candidates,
+        _search.middle_radius,
+    )
     optimised = (
         _search.refine_batch,
         _plan._ball_plan_many,

@@ -24,7 +24,7 @@ from .._lsq import final_residual, jacobian_jvp
 from .._misc import rotation_residual, safe_norm
 from .._results import RESULTS
 from .._rotation_lift import rotation_end_pose, rotation_route_reason
-from .._stored import stored_program
+from .._stored import one_shot_program, stored_program
 from .._surface import Plane, Sphere
 from ._ball_plan import ball_plan_polylines
 
@@ -196,8 +196,7 @@ def search_rounds(
     return best_v, best_r
 
 
-@stored_program
-@eqx.filter_jit
+@one_shot_program  # microseconds per run: compiled for a short compile
 def equivalent_ball_candidates(pair, p0, pf, radii):
     """Algorithm 4.1's polylines for balls of the given radii, with p0 and pf carried
     to each ball through the direction of obj1's outward normal (a strictly convex
@@ -228,8 +227,7 @@ def equivalent_ball_candidates(pair, p0, pf, radii):
     return jax.vmap(candidate)(radii)
 
 
-@stored_program
-@eqx.filter_jit
+@one_shot_program  # once per plan
 def middle_radius(pair, p0, pf):
     """`2 / (|H(p0)| + |H(pf)|)`, H obj1's mean curvature at the two contact points:
     the radius of the ball whose plan starts the convex planner's search."""
