@@ -17,7 +17,7 @@ from ._custom_types import ConfigCoords
 from ._misc import eps
 from ._progress import Progress, as_meter
 from ._results import RESULTS, raise_if_failed, status_result
-from ._stored import one_shot_program, stored_program
+from ._stored import stored_program
 
 # --------------------------------------------------------------- growth vector
 
@@ -271,7 +271,9 @@ def _regularity(pair: ContactPair, cfg: Config) -> Array:
 _CHUNK = 256
 
 
-def _growth_chunk_fn(pairs, coords, charts, depth: int, rtol: float):
+@stored_program
+@eqx.filter_jit
+def _growth_chunk(pairs, coords, charts, depth: int, rtol: float):
     def one(pair, c, ch):
         frame, scales, svs, ranks, status = _growth(pair, c, ch, depth, rtol)
         reg = _regularity(pair, Config(c, ch))
@@ -291,16 +293,6 @@ def _growth_chunk_fn(pairs, coords, charts, depth: int, rtol: float):
         return one(eqx.combine(d, static), c, ch)
 
     return jax.lax.map(step, (dynamic, coords, charts))
-
-
-# The growth data of one chunk, compiled by XLA's default for calls of several chunks
-# (sweeps, large samples), where the runs add up; a call of a single chunk (the
-# reachability verdict's two configurations, `jr.controllability`'s default 4 x 64
-# samples of a two-chart pair) runs it once and is compiled for a short compile
-# (`ONE_SHOT_COMPILE`): fresh process, ball on a ball, its first call 2.3 -> 1.8 s,
-# a run of 256 configurations 10 -> 14 ms.
-_growth_chunk = stored_program(eqx.filter_jit(_growth_chunk_fn))
-_growth_chunk_once = one_shot_program(_growth_chunk_fn)
 
 
 def _strong(x):
@@ -343,11 +335,10 @@ def _evaluate(
     pairs = jax.tree_util.tree_map(padded, pairs)
     coords, charts = padded(coords), padded(charts)
     outs = []
-    program = _growth_chunk_once if n + pad == chunk else _growth_chunk
     for start in range(0, n + pad, chunk):
         sl = lambda x, start=start: x[start : start + chunk]
         outs.append(
-            program(
+            _growth_chunk(
                 jax.tree_util.tree_map(sl, pairs), sl(coords), sl(charts), depth, rtol
             )
         )

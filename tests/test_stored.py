@@ -182,7 +182,6 @@ def test_which_programs_are_one_shot():
         _reach._leaf_search,
         _search.equivalent_ball_candidates,
         _search.middle_radius,
-        _rank._growth_chunk_once,
     )
     optimised = (
         _search.refine_batch,
@@ -192,32 +191,6 @@ def test_which_programs_are_one_shot():
     )
     assert all(p.compiler_options == _stored.ONE_SHOT_COMPILE for p in quick)
     assert all(p.compiler_options is None for p in optimised)
-
-
-def test_growth_chunks_one_shot_only_for_a_single_chunk(monkeypatch):
-    # A call of one chunk (reachability, a default controllability) runs the growth
-    # program once: the one-shot compile; a call of several chunks (sweeps, large
-    # samples) the optimised one. Both give the same growth data.
-    from jaxroll import _rank
-
-    used = []
-    for name in ("_growth_chunk", "_growth_chunk_once"):
-        real = getattr(_rank, name)
-        monkeypatch.setattr(
-            _rank, name, lambda *a, _r=real, _n=name: used.append(_n) or _r(*a)
-        )
-    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
-    cfg = jr.sample_configs(pair, 3, 0)
-    n = cfg.coords.shape[0]
-    args = (_rank._broadcast_pair(pair, n), cfg.coords, cfg.charts, 3, 1e-8)
-    once = _rank._evaluate(*args, chunk=n)
-    assert used == ["_growth_chunk_once"]
-    used.clear()
-    chunked = _rank._evaluate(*args, chunk=n - 2)
-    assert used == ["_growth_chunk"] * 2
-    for a, b in zip(once, chunked, strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
-    assert (np.asarray(once[3])[:, -1] == 5).all()  # ball-plane growth (2, 3, 5)
 
 
 def test_no_store_without_the_cache(tmp_path):
