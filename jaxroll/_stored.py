@@ -299,9 +299,10 @@ _LOG = logging.getLogger("jaxroll.stored")
 # about 5·10^5 net), so the collector's gen-0 threshold (700 allocations) fires
 # thousands of times, and each older-generation pass walks every live object of the
 # process (JAX, jaxroll and the user's, 2-3·10^5 after `import jaxroll`). Paused
-# for the call and enabled again after it, the same first calls took 10-20 % less
-# (first ball-plane plan 3.8 -> 3.1 s, ellipsoid 16 -> 14 s, medians, 2-core CPU),
-# with the same peak memory (763 -> 773 MB): a trace leaves little cyclic garbage,
+# for the call and enabled again after it, first calls took 5-13 % less (first
+# ball-plane plan 3.31 -> 3.13 s, ellipsoid 14.5 -> 12.6 s, medians of 3 side by
+# side, 2-core CPU); with the collector off for a whole ellipsoid plan the peak
+# memory was 763 -> 773 MB: a trace leaves little cyclic garbage,
 # and what it leaves is collected by the first pass after the call. A compiled
 # program's run allocates next to nothing, so later calls are unaffected. The
 # collector is only re-enabled by the call that paused it (nested programs and
@@ -389,11 +390,12 @@ def stored_program(
         finally:
             gc.enable()
 
-    def as_written(args, kwargs, leaves=None):
-        if nested is not fn:
-            leaves = jax.tree.leaves((args, kwargs)) if leaves is None else leaves
-            if any(isinstance(x, jax.core.Tracer) for x in leaves):
-                return nested(*args, **kwargs)
+    def as_written(args, kwargs):
+        # `fn`, or `nested` inside another trace (only they differ: compiler options)
+        if nested is not fn and any(
+            isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs))
+        ):
+            return nested(*args, **kwargs)
         return fn(*args, **kwargs)
 
     def _call(*args, **kwargs):
@@ -413,7 +415,7 @@ def stored_program(
             )
         except _Unsafe as e:
             _LOG.debug("%s: not stored, static part %r", name, e.args[0])
-            return as_written(args, kwargs, leaves)
+            return fn(*args, **kwargs)  # no tracer among the arguments (above)
         avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
         config = (
             bool(jax.config.jax_enable_x64),

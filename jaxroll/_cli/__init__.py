@@ -378,7 +378,8 @@ def run() -> None:
     (`gc.freeze`) once they are imported, and everything left before it exits: the
     collector no longer walks them on every older-generation pass, nor again and
     again while the interpreter tears its modules down at exit. A warm
-    `jaxroll demo` spent about 0.4 s of its 3.5 s in that exit alone (2-core CPU). The
+    `jaxroll demo` spent about 0.7 s of its 3.5 s in that exit, 0.3-0.4 s less with
+    the freeze (2-core CPU). The
     objects are freed with the process; files are closed by then (`main` writes
     each file whole). `main` called by other code (the tests) changes nothing."""
     global _OWN_PROCESS

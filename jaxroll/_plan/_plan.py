@@ -460,7 +460,6 @@ def _shooting_candidates(seed: int, r, size: int, straight, span, box):
     interior vertices of `straight` (k + 2, 2), clipped to `box` = (lo, hi)."""
     key = jax.random.fold_in(jax.random.PRNGKey(seed), r)
     noise = span * jax.random.normal(key, (size,) + straight.shape, straight.dtype)
-    noise = noise.at[:, 0].set(0.0).at[:, -1].set(0.0)
     cands = jnp.clip(straight[None] + noise, box[0][None, None], box[1][None, None])
     return cands.at[:, 0].set(straight[0]).at[:, -1].set(straight[-1])
 
