@@ -3,11 +3,14 @@ singular values for a unit ball rolling on a ball of radius 2, float64, CPU.
 
 Routes, all measured in one run on the same configurations:
 - `compose`: the public API as a user writes it, `pair.rolling_fields(check=False)`
-  columns composed with `jr.lie_bracket`, then `jnp.linalg.svd`; jit + vmap.
+  columns composed with `jr.lie_bracket`, then `jr.singular_values`; jit + vmap.
+- `compose_lapack_svd`: the same frame with `jnp.linalg.svd` (one LAPACK `gesdd` call
+  per matrix on the CPU) instead of `jr.singular_values` (Jacobi rotations,
+  elementwise over the batch).
 - `compose_checked`: the same with `rolling_fields`' default `check=True`
   (`eqx.error_if` inside the nested jvps); `--no-checked` skips it (slow compile).
 - `lie_frame`: `jr.lie_frame(pair.rolling_fields)` (one vmapped jvp per degree),
-  then `jnp.linalg.svd`; jit + vmap.
+  then `jr.singular_values`; jit + vmap.
 - `growth_vector`: `jr.growth_vector` (the frame of `jr.lie_frame` with the
   configuration's charts passed as static arguments, so no chart switch inside the
   jvps and the surfaces' own closed forms, the scaled singular values of all three
@@ -53,7 +56,7 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _composed(pair, check: bool):
+def _composed(pair, check: bool, svals=jr.singular_values):
     X1 = lambda p: pair.rolling_fields(p, check=check)[:, 0]
     X2 = lambda p: pair.rolling_fields(p, check=check)[:, 1]
     X3 = jr.lie_bracket(X1, X2)
@@ -62,15 +65,19 @@ def _composed(pair, check: bool):
 
     def frame(p):
         F = jnp.stack([X(p) for X in (X1, X2, X3, X4, X5)], axis=1)
-        return F, jnp.linalg.svd(F, compute_uv=False)
+        return F, svals(F)
 
     return jax.jit(jax.vmap(frame))
+
+
+def _lapack_svd(F):
+    return jnp.linalg.svd(F, compute_uv=False)
 
 
 def _lie_frame(pair):
     def frame(p):
         F, _ = jr.lie_frame(lambda q: pair.rolling_fields(q, check=False), p, 3)
-        return F, jnp.linalg.svd(F, compute_uv=False)
+        return F, jr.singular_values(F)
 
     return jax.jit(jax.vmap(frame))
 
@@ -149,6 +156,7 @@ def main():
         ("lie_frame", lambda: _lie_frame(pair)),
         ("growth_vector", lambda: _growth_vector(pair)),
         ("compose", lambda: _composed(pair, False)),
+        ("compose_lapack_svd", lambda: _composed(pair, False, _lapack_svd)),
     ]
     if not args.no_checked:
         routes.append(("compose_checked", lambda: _composed(pair, True)))
@@ -159,7 +167,7 @@ def main():
         compiled = f.lower(P).compile()
         compile_s = time.perf_counter() - t
         med, ts = _time(compiled, (P,), args.repeats)
-        F, _ = compiled(P)
+        F, sv = compiled(P)
         if reference is None:
             reference = np.asarray(F)
         rows[name] = dict(
@@ -170,8 +178,13 @@ def main():
             configs_per_s=args.n / med,
             max_abs_diff_vs_lie_frame=float(np.max(np.abs(np.asarray(F) - reference))),
         )
+        if name != "growth_vector":  # (its values are of the column-scaled frame)
+            ref_sv = np.linalg.svd(np.asarray(F), compute_uv=False)
+            rows[name]["max_sv_diff_vs_numpy_rel_to_largest"] = float(
+                np.max(np.abs(np.asarray(sv) - ref_sv) / ref_sv[:, :1])
+            )
         print(
-            f"{name:16s} compile {compile_s:7.2f} s   {med / args.n * 1e6:7.3f} us/config"
+            f"{name:18s} compile {compile_s:7.2f} s   {med / args.n * 1e6:7.3f} us/config"
             f"   {args.n / med:10.0f} config/s",
             flush=True,
         )
@@ -189,7 +202,7 @@ def main():
         max_abs_diff_vs_lie_frame=float(np.max(np.abs(F - reference))),
     )
     print(
-        f"{'sympy_numpy':16s} derive  {derive_s:7.2f} s   {med / args.n * 1e6:7.3f} us/config"
+        f"{'sympy_numpy':18s} derive  {derive_s:7.2f} s   {med / args.n * 1e6:7.3f} us/config"
         f"   {args.n / med:10.0f} config/s",
         flush=True,
     )
@@ -210,7 +223,7 @@ def main():
             loadavg_start=load0,
             loadavg_end=os.getloadavg(),
         ),
-        targets=dict(compile_s=10.0, configs_per_s=2e5),
+        targets=dict(compile_s=5.0, configs_per_s=2.5e5),  # issue 13, compose route
         routes=rows,
     )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -161,9 +161,15 @@ def _child(row: str, cache: str | None, n_lie: int) -> dict:
         X3 = jr.lie_bracket(X1, X2)
         X4, X5 = jr.lie_bracket(X1, X3), jr.lie_bracket(X2, X3)
 
+        # The public API's singular values (`jr.singular_values`, since 2026-12-24;
+        # a tree from before it has only `jnp.linalg.svd`).
+        svals = getattr(jr, "singular_values", None) or (
+            lambda F: jnp.linalg.svd(F, compute_uv=False)
+        )
+
         def frame(p):
             F = jnp.stack([X(p) for X in (X1, X2, X3, X4, X5)], axis=1)
-            return F, jnp.linalg.svd(F, compute_uv=False)
+            return F, svals(F)
 
         lo, hi = np.array([-1.4, -3, -1.4, -3, -3]), np.array([1.4, 3, 1.4, 3, 3])
         P = jnp.asarray(np.random.default_rng(0).uniform(lo, hi, (n_lie, 5)))
@@ -171,8 +177,10 @@ def _child(row: str, cache: str | None, n_lie: int) -> dict:
             lambda: jax.jit(jax.vmap(frame)).lower(P).compile()
         )
         _, calls["second"] = timed(lambda: compiled(P))
+        # The rate: the median of 5 more runs (a single run varies by 30 % here).
+        runs = [timed(lambda: compiled(P))[1]["wall_s"] for _ in range(5)]
         sv = np.asarray(compiled(P)[1])
-        out["configs_per_s"] = n_lie / calls["second"]["wall_s"]
+        out["configs_per_s"] = n_lie / float(np.median(runs))
         check = f"{n_lie} configs, median smallest singular value {np.median(sv[:, -1]):.3g}"
     else:
         raise SystemExit(f"startup: unknown row {row!r}")

@@ -85,6 +85,7 @@ from ._surface import (
     Sphere as Sphere,
     Torus as Torus,
 )
+from ._svd import singular_values as singular_values
 from ._sweep import SweepReport as SweepReport, rank_sweep as rank_sweep
 from ._types import (
     Plan as Plan,

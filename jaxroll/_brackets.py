@@ -303,11 +303,3 @@ def lie_frame(
     )
     m = jax.eval_shape(lambda q: fields(q, *args), p).shape[-1]
     return _frame_function(lambda q: fields(q, *args), m, depth)(p)
-
-
-# -------------------------------------------------------------- singular values
-
-
-def singular_values(a: Array) -> Array:
-    """Singular values of a small matrix, descending, shape (min(n, k),)."""
-    return jnp.linalg.svd(as_float(a), compute_uv=False)

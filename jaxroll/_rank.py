@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Int
 
-from ._brackets import _frame_function, _hall_indices, hall_basis, singular_values
+from ._brackets import _frame_function, _hall_indices, hall_basis
 from ._contact import Config, ContactPair
 from ._custom_types import ConfigCoords
 from ._misc import eps
@@ -119,7 +119,11 @@ def _growth(pair, coords, charts, depth: int, rtol):
     svs, ranks = [], []
     for k in range(1, depth + 1):
         count = sum(1 for d in degree if d <= k)
-        sv = singular_values(scaled[:, :count])
+        # LAPACK, not `jr.singular_values`' Jacobi loops: a growth program holds one
+        # decomposition per degree, and three Jacobi loops compiled 0.5-0.8 s more
+        # for the first `jr.growth_vector` and `jr.controllability` (side by side,
+        # 2 rounds), while their batches (1 and 256 points) run as fast either way.
+        sv = jnp.linalg.svd(scaled[:, :count], compute_uv=False)
         svs.append(sv)
         ranks.append(jnp.sum(sv > rtol * sv[0]))
     status = pair.status(Config(coords, charts))
