@@ -19,6 +19,7 @@ from ._forms import Forms, Geometry
 from ._geometry import geometry_status, parameters_finite
 from ._misc import as_float, det2, eps, inv2, j2, mm, q_psi, rot_psi, safe_norm
 from ._results import RESULTS, raise_if_failed, status_result
+from ._stored import stored_program
 from ._surface import AbstractSurface, Plane, _is_concrete, _positive_param
 
 
@@ -511,6 +512,7 @@ _VELOCITY_PREFIXES = (
 )
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _method_program(impl, pair, args, check):
     """A `ContactPair` method (`impl`, static) as one compiled program, shared by

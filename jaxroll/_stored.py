@@ -52,7 +52,13 @@ import equinox as eqx
 import jax
 import numpy as np
 
-__all__ = ["ONE_SHOT_COMPILE", "one_shot_program", "stored_program"]
+__all__ = [
+    "CPU_COMPILE",
+    "ONE_SHOT_COMPILE",
+    "backend_compile_options",
+    "one_shot_program",
+    "stored_program",
+]
 
 _SUBDIR = "programs"
 _FORMAT = 1
@@ -354,11 +360,63 @@ def _load_or_export(name, fn, path: Path, treedef, statics, arrays, options):
     return recall
 
 
+# XLA's options for every jaxroll program compiled on the CPU: the classic elemental
+# emitter of fused loops instead of the MLIR fusion emitters, which in jaxlib 0.10
+# run a pass pipeline per fused loop and were the largest single part of a first
+# call's compile (20 % of a first ellipsoid plan's process time, by perf). Measured
+# in fresh processes, 2-core CPU, cache off, default -> this option, 2 rounds
+# interleaved: first ellipsoid plan 16.0 / 15.9 -> 10.1 / 10.3 s (later plans 0.24
+# -> 0.22 s); first `jr.controllability` 2.60 / 3.37 -> 1.90 / 2.14 s; first
+# `jr.lift_many` of 256 polylines, ellipsoid-plane 9.7 / 8.1 -> 7.4 / 6.9 s and
+# ball-ball 8.9 / 11.6 -> 6.5 / 9.2 s, with later runs within the noise (41 -> 39 ms,
+# 38 / 32 -> 29 / 38 ms). The same operations, so the same results to rounding.
+# Applied where the backend is the CPU and the jaxlib knows the option (older ones
+# do not: then programs compile with XLA's defaults); only to jaxroll's own
+# programs at the top level, never to the user's `jit`.
+CPU_COMPILE = {"xla_cpu_use_fusion_emitters": False}
+_BACKEND_OPTIONS: dict | None = None
+
+
+try:  # JAX's own test for "no trace is active" (private, present since jax 0.4)
+    from jax._src.core import trace_state_clean as _trace_state_clean
+except ImportError:  # pragma: no cover
+
+    def _trace_state_clean() -> bool:
+        return True
+
+
+def _inside_trace(leaves) -> bool:
+    """Whether a call is inside another trace: a tracer among its arguments, or an
+    outer `jit`/`vmap`/`grad`/`eval_shape` whose function calls a program with
+    concrete arguments (constants, a pair closed over)."""
+    return any(isinstance(x, jax.core.Tracer) for x in leaves) or not (
+        _trace_state_clean()
+    )
+
+
+def backend_compile_options() -> dict:
+    """The XLA options (`CPU_COMPILE` or none) that jaxroll's programs compile with on
+    the default backend; probed once per process with a one-operation program."""
+    global _BACKEND_OPTIONS
+    if _BACKEND_OPTIONS is None:
+        options = {}
+        if jax.default_backend() == "cpu":
+            try:
+                probe = jax.jit(lambda x: x + 1, compiler_options=CPU_COMPILE)
+                probe.lower(np.float32(0)).compile()
+                options = dict(CPU_COMPILE)
+            except Exception as e:  # an older jaxlib: "No such compile option"
+                _LOG.debug("XLA options %s not used: %r", CPU_COMPILE, e)
+        _BACKEND_OPTIONS = options
+    return _BACKEND_OPTIONS
+
+
 def stored_program(
     fn: Callable | None = None,
     *,
     compiler_options: dict | None = None,
     nested: Callable | None = None,
+    store: bool = True,
 ) -> Callable:
     """Wrap an `eqx.filter_jit`-ed jaxroll program so that, with the compilation cache
     on, it is exported and stored on its first call and recalled without tracing in
@@ -369,15 +427,38 @@ def stored_program(
     as `fn`'s own `jax.jit` options (see `one_shot_program`, which sets both).
     `nested`: the same program without them, for calls inside another trace (the
     user's `jit`, `vmap`, `grad`, and the export here), where JAX accepts compiler
-    options only on the outermost `jit`."""
+    options only on the outermost `jit`. `store=False`: never stored (a program
+    whose arguments hold the user's functions, or that runs in a tight loop of
+    calls), compiled with the same options (`backend_compile_options`)."""
     if fn is None:
         return functools.partial(
-            stored_program, compiler_options=compiler_options, nested=nested
+            stored_program,
+            compiler_options=compiler_options,
+            nested=nested,
+            store=store,
         )
     nested = fn if nested is None else nested
     name = f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}"
-    options = dict(compiler_options) if compiler_options else None
-    options_text = repr(sorted(options.items())) if options else ""
+    own = dict(compiler_options) if compiler_options else {}
+    raw = getattr(fn, "__wrapped__", fn)
+    # The program for top-level calls, with the backend's options added to `own`
+    # (`backend_compile_options`): built at the first call, when the backend is known.
+    top: dict = {}
+
+    def top_level():
+        if not top:
+            options = {**backend_compile_options(), **own}
+            program = fn
+            if options != own and isinstance(fn, eqx.Module):  # an `eqx.filter_jit`
+                program = eqx.filter_jit(raw, compiler_options=options)
+            elif options != own:
+                options = own  # a plain function: nothing to pass the options to
+            top.update(
+                program=program,
+                options=options or None,
+                text=repr(sorted(options.items())) if options else "",
+            )
+        return top
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -391,19 +472,18 @@ def stored_program(
             gc.enable()
 
     def as_written(args, kwargs):
-        # `fn`, or `nested` inside another trace (only they differ: compiler options)
-        if nested is not fn and any(
-            isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs))
-        ):
+        # The top-level program, or `nested` inside another trace (they differ only in
+        # compiler options, which JAX takes on the outermost `jit` alone)
+        if _inside_trace(jax.tree.leaves((args, kwargs))):
             return nested(*args, **kwargs)
-        return fn(*args, **kwargs)
+        return top_level()["program"](*args, **kwargs)
 
     def _call(*args, **kwargs):
-        folder = _store_dir()
+        folder = _store_dir() if store else None
         if folder is None or jax.config.jax_disable_jit:
             return as_written(args, kwargs)
         leaves, treedef = jax.tree.flatten((args, kwargs))
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        if _inside_trace(leaves):
             return nested(*args, **kwargs)
         arrays = [x for x in leaves if _is_array(x)]
         statics = [_ARRAY if _is_array(x) else x for x in leaves]
@@ -415,14 +495,16 @@ def stored_program(
             )
         except _Unsafe as e:
             _LOG.debug("%s: not stored, static part %r", name, e.args[0])
-            return fn(*args, **kwargs)  # no tracer among the arguments (above)
+            # (no tracer among the arguments: checked above)
+            return top_level()["program"](*args, **kwargs)
         avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
         config = (
             bool(jax.config.jax_enable_x64),
             str(jax.config.jax_numpy_rank_promotion),
             jax.default_backend(),
         )
-        mem_key = (name, static_text, avals, config, options_text, str(folder))
+        program = top_level()
+        mem_key = (name, static_text, avals, config, program["text"], str(folder))
         with _LOCK:
             if mem_key not in _MEMORY:
                 digest = hashlib.sha256(
@@ -437,11 +519,11 @@ def stored_program(
                     treedef,
                     statics,
                     arrays,
-                    options,
+                    program["options"],
                 )
             recall = _MEMORY[mem_key]
         if recall is None:  # cannot be stored: run as written
-            return fn(*args, **kwargs)
+            return program["program"](*args, **kwargs)
         return recall([jax.numpy.asarray(a) for a in arrays])
 
     # As `eqx.filter_jit`'s wrapper: `__wrapped__` is the function as written (to
@@ -450,7 +532,9 @@ def stored_program(
     if hasattr(fn, "lower"):
         wrapper.lower = fn.lower
     wrapper.program = fn
-    wrapper.compiler_options = options
+    # The program's own options (`one_shot_program`'s); top-level calls on the CPU
+    # add `backend_compile_options()` to them.
+    wrapper.compiler_options = own or None
     return wrapper
 
 

@@ -152,7 +152,8 @@ def test_one_shot_programs_compile_fast_and_nest(store, monkeypatch):
     )
     out = _one_shot_toy(x, 3.0)
     np.testing.assert_allclose(out["y"], default, rtol=1e-14, atol=1e-14)
-    assert out["scale"] == 3.0 and recalls == [_stored.ONE_SHOT_COMPILE]
+    options = {**_stored.backend_compile_options(), **_stored.ONE_SHOT_COMPILE}
+    assert out["scale"] == 3.0 and recalls == [options]
     np.testing.assert_allclose(
         jax.jit(lambda x: _one_shot_toy(x, 3.0)["y"])(x), default, rtol=1e-14
     )
@@ -167,6 +168,41 @@ def test_one_shot_programs_compile_fast_and_nest(store, monkeypatch):
     np.testing.assert_allclose(
         jax.jit(lambda x: _one_shot_toy(x, 2.0)["y"])(x), default * 2 / 3, rtol=1e-14
     )
+
+
+def test_top_level_programs_compile_with_the_backend_options(monkeypatch):
+    # Every jaxroll program called at the top level compiles with
+    # `backend_compile_options()` (on the CPU, the classic loop emitter where the
+    # jaxlib knows the option), the user's `jit` around one never does. An option
+    # XLA does not know fails the compile, which shows where options are passed.
+    x = jnp.linspace(0.0, 2.0, 5)
+    if jax.default_backend() == "cpu":
+        assert _stored.backend_compile_options() in ({}, _stored.CPU_COMPILE)
+
+    def make():
+        @_stored.stored_program
+        @eqx.filter_jit
+        def program(x):
+            return jnp.cos(x) * 2.0
+
+        return program
+
+    reference = 2.0 * np.cos(np.asarray(x))
+    np.testing.assert_allclose(make()(x), reference, rtol=1e-15)
+    monkeypatch.setattr(_stored, "_BACKEND_OPTIONS", {"xla_cpu_no_such_option": True})
+    program = make()
+    with pytest.raises(Exception, match="No such compile option"):
+        program(x)
+    np.testing.assert_allclose(jax.jit(program)(x), reference, rtol=1e-15)
+    # Concrete arguments inside the user's trace (closed over): nested all the same.
+    inner = jax.jit(lambda y: program(x) + y)(1.0)
+    np.testing.assert_allclose(inner, reference + 1.0, rtol=1e-15)
+    # The probe: a jaxlib without the option compiles jaxroll's programs with XLA's
+    # defaults.
+    monkeypatch.setattr(_stored, "CPU_COMPILE", {"xla_cpu_no_such_option": True})
+    monkeypatch.setattr(_stored, "_BACKEND_OPTIONS", None)
+    assert _stored.backend_compile_options() == {}
+    np.testing.assert_allclose(make()(x), reference, rtol=1e-15)
 
 
 def test_which_programs_are_one_shot():

@@ -29,6 +29,7 @@ from .._lift import lift, rechart
 from .._misc import rotation_residual, wrap_angle
 from .._progress import Progress, as_meter, default_meter
 from .._results import RESULTS
+from .._stored import stored_program
 
 
 class LoopDesign(eqx.Module):
@@ -120,6 +121,7 @@ def _optimizer(learning_rate: float, steps: int):
     return optax.adam(schedule)
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _design_step(problem, thetas, states, learning_rate: float, steps: int):
     """One Adam step of every restart (vmap); the schedule's scalars are static."""
@@ -130,11 +132,13 @@ def _design_step(problem, thetas, states, learning_rate: float, steps: int):
     return optax.apply_updates(thetas, updates), states, losses
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _penalties(problem, thetas):
     return jax.vmap(lambda th: problem.terms(th)[1])(thetas)
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _polish(problem, theta):
     """Penalties leave a small constraint violation: project onto the constraints
@@ -149,6 +153,7 @@ def _polish(problem, theta):
     ).value
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _design_result(problem, theta, history, tol: float) -> "LoopDesign":
     pair, p0 = problem.pair, problem.p0

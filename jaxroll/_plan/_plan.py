@@ -454,6 +454,7 @@ class ConvexPlanePlanner(AbstractPlanner):
         )
 
 
+@stored_program(store=False)
 @eqx.filter_jit
 def _shooting_candidates(seed: int, r, size: int, straight, span, box):
     """`size` random perturbations (round `r`'s PRNG key from `seed`) of the
