@@ -30,6 +30,29 @@ if TYPECHECK:
     )
 
 
+# XLA's classic loop emitter for every program of the suite, the tests' own `jit`s
+# too (jaxroll's programs use it anyway: `jaxroll._stored.CPU_COMPILE`). The suite is
+# compile-bound: a plain run took 8:16 without it and 6:55 with it (2-core CPU, one
+# run each, the jaxroll of the later run a fix ahead). Only where the jaxlib is known to have the option (an unknown XLA flag
+# aborts the process), and `JAXROLL_TEST_XLA_DEFAULTS=1` keeps XLA's defaults.
+_EMITTER_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _jaxlib_at_least(major: int, minor: int) -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        parts = version("jaxlib").split(".")
+        return (int(parts[0]), int(parts[1])) >= (major, minor)
+    except (PackageNotFoundError, ValueError, IndexError):
+        return False
+
+
+if os.environ.get("JAXROLL_TEST_XLA_DEFAULTS", "0") != "1" and _jaxlib_at_least(0, 10):
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in _flags:
+        os.environ["XLA_FLAGS"] = f"{_flags} {_EMITTER_FLAG}".strip()
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
