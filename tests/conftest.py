@@ -33,8 +33,9 @@ if TYPECHECK:
 # XLA's classic loop emitter for every program of the suite, the tests' own `jit`s
 # too (jaxroll's programs use it anyway: `jaxroll._stored.CPU_COMPILE`). The suite is
 # compile-bound: a plain run took 8:16 without it and 6:55 with it (2-core CPU, one
-# run each, the jaxroll of the later run a fix ahead). Only where the jaxlib is known to have the option (an unknown XLA flag
-# aborts the process), and `JAXROLL_TEST_XLA_DEFAULTS=1` keeps XLA's defaults.
+# run each, the jaxroll of the later run a fix ahead). Set only where the jaxlib is
+# known to have the option (an unknown XLA flag aborts the process);
+# `JAXROLL_TEST_XLA_DEFAULTS=1` keeps XLA's defaults.
 _EMITTER_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
