@@ -287,10 +287,10 @@ class ContactPair(eqx.Module):
             return _disk_fields(self.obj1, p), self._result(p, check)
         g1, g2 = self.forms(p)
         R = rot_psi(p.psi)
-        # 2x2 products as `@`: a dot each, where unrolled products were 4 slices and
-        # a stack each, which nested jvps (Lie brackets) multiply. With the forms
-        # alone (`surface.forms`), bench_lie's bracket frame traces 7150 equations
-        # instead of 17068 and compiles in 3.4 s instead of 4.2 s, at the same speed.
+        # 2x2 products unrolled (`mm`), not `@`. With `@` the public-API bracket frame
+        # of bench/bench_lie.py traced 7017 equations instead of 9179 and compiled
+        # faster, but `jr.lie_frame` (vmapped jvps, as in the growth programs) ran
+        # 1.5x slower: batched 2x2 `dot`s (2 interleaved rounds, 2026-12-24).
         A = inv2(g1.curvature + mm(mm(R, g2.curvature), R))
         AJ = jnp.stack([A[:, 1], -A[:, 0]], axis=1)  # A @ J, J = [[0, -1], [1, 0]]
         RAJ = mm(R, AJ)
