@@ -1,11 +1,12 @@
 """Singular values of small matrices by one-sided Jacobi rotations.
 
-`jr.growth_vector`, `jr.controllability` and the Lie frames of `bench/bench_lie.py`
-take the singular values of thousands of 5 x k frames at once. On the CPU,
-`jnp.linalg.svd` of a batch is one LAPACK call per matrix (`gesdd`), which took most
-of a batched frame's time there. Here each matrix entry is a scalar of the point, so
-under `jax.vmap` every rotation is elementwise arithmetic over the whole batch, and
-a sweep is one fused loop.
+Rank tests of Lie frames take the singular values of thousands of 5 x k frames at
+once (`bench/bench_lie.py`'s bracket frame, a user's sweep over configurations). On
+the CPU, `jnp.linalg.svd` of a batch is one LAPACK call per matrix (`gesdd`), which
+took most of such a batch's time. Here every rotation is arithmetic on two columns,
+so under `jax.vmap` it is elementwise over the whole batch, and a sweep is a few
+fused loops. (`jr.growth_vector` keeps LAPACK: its batches are small, and its first
+call would compile the Jacobi loops; see `_rank.py`.)
 """
 
 import jax
