@@ -415,7 +415,6 @@ def stored_program(
     fn: Callable | None = None,
     *,
     compiler_options: dict | None = None,
-    nested: Callable | None = None,
     store: bool = True,
 ) -> Callable:
     """Wrap an `eqx.filter_jit`-ed jaxroll program so that, with the compilation cache
@@ -423,38 +422,34 @@ def stored_program(
     later processes (see the module docstring for when a call is stored). The wrapper
     returns what `fn` returns, computed by the same XLA program.
 
-    `compiler_options`: XLA's options for compiling the recalled program; the same
-    as `fn`'s own `jax.jit` options (see `one_shot_program`, which sets both).
-    `nested`: the same program without them, for calls inside another trace (the
-    user's `jit`, `vmap`, `grad`, and the export here), where JAX accepts compiler
-    options only on the outermost `jit`. `store=False`: never stored (a program
-    whose arguments hold the user's functions, or that runs in a tight loop of
-    calls), compiled with the same options (`backend_compile_options`)."""
+    `fn` is the program without compiler options: it runs inside another trace (the
+    user's `jit`, `vmap`, `grad`, and the export here), where JAX takes options on
+    the outermost `jit` only. A top-level call, and the recalled program, compile
+    with `compiler_options` (`one_shot_program`'s) added to the backend's
+    (`backend_compile_options`). `store=False`: never stored (a program whose
+    arguments hold the user's functions, or that runs in a tight loop of calls),
+    compiled with the same options."""
     if fn is None:
         return functools.partial(
-            stored_program,
-            compiler_options=compiler_options,
-            nested=nested,
-            store=store,
+            stored_program, compiler_options=compiler_options, store=store
         )
-    nested = fn if nested is None else nested
+    if not isinstance(fn, eqx.Module) or not hasattr(fn, "__wrapped__"):
+        raise TypeError("stored_program wraps an `eqx.filter_jit`-ed function.")
     name = f"{fn.__module__}.{getattr(fn, '__qualname__', fn.__name__)}"
     own = dict(compiler_options) if compiler_options else {}
-    raw = getattr(fn, "__wrapped__", fn)
-    # The program for top-level calls, with the backend's options added to `own`
-    # (`backend_compile_options`): built at the first call, when the backend is known.
+    # The program for top-level calls, with the backend's options added to `own`:
+    # built at the first call, when the backend is known.
     top: dict = {}
 
     def top_level():
         if not top:
             options = {**backend_compile_options(), **own}
-            program = fn
-            if options != own and isinstance(fn, eqx.Module):  # an `eqx.filter_jit`
-                program = eqx.filter_jit(raw, compiler_options=options)
-            elif options != own:
-                options = own  # a plain function: nothing to pass the options to
             top.update(
-                program=program,
+                program=(
+                    eqx.filter_jit(fn.__wrapped__, compiler_options=options)
+                    if options
+                    else fn
+                ),
                 options=options or None,
                 text=repr(sorted(options.items())) if options else "",
             )
@@ -472,10 +467,10 @@ def stored_program(
             gc.enable()
 
     def as_written(args, kwargs):
-        # The top-level program, or `nested` inside another trace (they differ only in
+        # The top-level program, or `fn` inside another trace (they differ only in
         # compiler options, which JAX takes on the outermost `jit` alone)
         if _inside_trace(jax.tree.leaves((args, kwargs))):
-            return nested(*args, **kwargs)
+            return fn(*args, **kwargs)
         return top_level()["program"](*args, **kwargs)
 
     def _call(*args, **kwargs):
@@ -484,7 +479,7 @@ def stored_program(
             return as_written(args, kwargs)
         leaves, treedef = jax.tree.flatten((args, kwargs))
         if _inside_trace(leaves):
-            return nested(*args, **kwargs)
+            return fn(*args, **kwargs)
         arrays = [x for x in leaves if _is_array(x)]
         statics = [_ARRAY if _is_array(x) else x for x in leaves]
         try:
@@ -495,7 +490,7 @@ def stored_program(
             )
         except _Unsafe as e:
             _LOG.debug("%s: not stored, static part %r", name, e.args[0])
-            # (no tracer among the arguments: checked above)
+            # (not inside a trace: checked above)
             return top_level()["program"](*args, **kwargs)
         avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
         config = (
@@ -514,7 +509,7 @@ def stored_program(
                 ).hexdigest()
                 _MEMORY[mem_key] = _load_or_export(
                     name,
-                    nested,  # traced inside the export's own `jax.jit`
+                    fn,  # traced inside the export's own `jax.jit`
                     folder / f"{digest}.bin",
                     treedef,
                     statics,
@@ -560,8 +555,4 @@ ONE_SHOT_COMPILE = {"xla_backend_optimization_level": 0}
 def one_shot_program(fn: Callable) -> Callable:
     """`stored_program(eqx.filter_jit(fn))`, compiled with `ONE_SHOT_COMPILE`: for a
     program that each public call runs once, where the compile is most of the time."""
-    return stored_program(
-        eqx.filter_jit(fn, compiler_options=ONE_SHOT_COMPILE),
-        compiler_options=ONE_SHOT_COMPILE,
-        nested=eqx.filter_jit(fn),
-    )
+    return stored_program(eqx.filter_jit(fn), compiler_options=ONE_SHOT_COMPILE)

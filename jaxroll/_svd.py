@@ -40,8 +40,8 @@ def singular_values(a: Float[ArrayLike, "n k"]) -> Float[Array, " r"]:
     values come from cyclic one-sided Jacobi rotations (Hestenes' method): the
     columns are rotated pairwise until every pair is orthogonal to working precision
     (`|a_i . a_j| <= n eps |a_i| |a_j|`), and the singular values are the column
-    norms. Each rotation is elementwise arithmetic on the matrix's entries, so a
-    `jax.vmap` over many small matrices is a few fused loops, where LAPACK's
+    norms. Each rotation is arithmetic on two columns, so a `jax.vmap` over many
+    small matrices is a few fused loops, where LAPACK's
     `gesdd` is one call per matrix. Larger matrices go to `jnp.linalg.svd`.
 
     Derivatives (forward and reverse) are those of `jnp.linalg.svd`, through a
@@ -68,8 +68,8 @@ def _dot(x, y) -> Array:
     return jnp.sum(x * y)
 
 
-def _rotate(x: tuple, y: tuple, tol: Array) -> tuple[tuple, tuple, Array]:
-    """Rotate columns `x`, `y` (tuples of scalars) to orthogonality: the plane
+def _rotate(x: Array, y: Array, tol: Array) -> tuple[Array, Array, Array]:
+    """Rotate columns `x`, `y` (n,) to orthogonality: the plane
     rotation `x' = c x - s y`, `y' = s x + c y` with `t = s / c` the smaller root of
     `t^2 + 2 zeta t - 1 = 0`, `zeta = (|y|^2 - |x|^2) / (2 x.y)`. Pairs already
     orthogonal to `tol` are left alone. Also returns whether it rotated."""
@@ -87,7 +87,8 @@ def _rotate(x: tuple, y: tuple, tol: Array) -> tuple[tuple, tuple, Array]:
 
 def _descending(values: list) -> list:
     """Sort scalars in descending order by compare-exchanges (a bubble network:
-    elementwise under vmap, where a sort is a kernel of its own)."""
+    elementwise under vmap, where a sort is a kernel of its own; bench_lie's frame
+    + values ran in 74-77 ms with it and 79-87 ms with `jnp.sort`, 3 rounds)."""
     values = list(values)
     for end in range(len(values) - 1, 0, -1):
         for i in range(end):
