@@ -9,11 +9,13 @@ fused loops. (`jr.growth_vector` keeps LAPACK: its batches are small, and its fi
 call would compile the Jacobi loops; see `_rank.py`.)
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from ._misc import as_float
+from ._stored import stored_program
 
 # Largest matrices of the Jacobi route (the smaller side, and the larger one); larger
 # ones go to LAPACK (`jnp.linalg.svd`), whose per-matrix cost is then worth paying.
@@ -25,6 +27,10 @@ _JACOBI_MAX_ROWS = 64
 _MAX_SWEEPS = 40
 
 
+# Compiled (one program per shape and dtype): eagerly, each call traced and compiled
+# the Jacobi `while_loop` anew, 0.14 s a call.
+@stored_program(store=False)
+@eqx.filter_jit
 def singular_values(a: Float[ArrayLike, "n k"]) -> Float[Array, " r"]:
     """The singular values of a matrix, descending, shape (min(n, k),).
 

@@ -119,3 +119,21 @@ def test_not_a_matrix_is_refused():
     with pytest.raises(ValueError, match="must be a matrix"):
         jr.singular_values(jnp.ones(5))
     assert jr.singular_values(jnp.ones((3, 0))).shape == (0,)
+
+
+def test_a_second_call_is_not_traced_again(monkeypatch):
+    # The public function is compiled: a second call with the same shape runs the
+    # program, it does not trace (and compile) the Jacobi loop again.
+    from jaxroll import _svd
+
+    traces = []
+    real = _svd._jacobi_singular_values
+    monkeypatch.setattr(
+        _svd, "_jacobi_singular_values", lambda a: traces.append(1) or real(a)
+    )
+    rng = np.random.default_rng(4)
+    a, b = (jnp.asarray(rng.normal(size=(7, 3))) for _ in range(2))
+    first, second = jr.singular_values(a), jr.singular_values(b)
+    assert len(traces) == 1
+    np.testing.assert_allclose(second, np.linalg.svd(np.asarray(b), compute_uv=False))
+    np.testing.assert_allclose(first, np.linalg.svd(np.asarray(a), compute_uv=False))
