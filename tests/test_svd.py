@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import mpmath
 import numpy as np
 import pytest
+from conftest import TYPECHECK
+from jaxtyping import TypeCheckError
 
 import jaxroll as jr
 
@@ -116,8 +118,12 @@ def test_derivative_is_u_dA_v():
 
 
 def test_not_a_matrix_is_refused():
-    with pytest.raises(ValueError, match="must be a matrix"):
-        jr.singular_values(jnp.ones(5))
+    if TYPECHECK:  # the hook checks the annotation `(n, k)` before the function does
+        with pytest.raises(TypeCheckError):
+            jr.singular_values(jnp.ones(5))
+    else:
+        with pytest.raises(ValueError, match="must be a matrix"):
+            jr.singular_values(jnp.ones(5))
     assert jr.singular_values(jnp.ones((3, 0))).shape == (0,)
 
 
