@@ -548,7 +548,12 @@ def stored_program(
 # Not for the programs whose runs are what users wait for: the refinement ran 7x
 # slower (0.22 -> 1.64 s per ellipsoid plan), the batched growth vectors and lifts
 # 2-3x. The option is a compile-time choice of the program's machine code only:
-# the same operations, the same results to rounding.
+# the same operations, the same results to rounding (tests/test_one_shot.py runs
+# each of these programs at both levels on the inputs of real plans and compares).
+# Not for differentiated programs: on jaxlib 0.10.2 a whole process at level 0 gave
+# a reverse-mode gradient of the chart lift 36 % off (forward mode and the primal
+# right); inside another trace, a `jax.grad` included, a program runs without
+# options (`as_written` below).
 ONE_SHOT_COMPILE = {"xla_backend_optimization_level": 0}
 
 
