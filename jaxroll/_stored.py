@@ -551,9 +551,9 @@ def stored_program(
 # the same operations, the same results to rounding (tests/test_one_shot.py runs
 # each of these programs at both levels on the inputs of real plans and compares).
 # Not for differentiated programs: on jaxlib 0.10.2 a whole process at level 0 gave
-# a reverse-mode gradient of the chart lift 36 % off (forward mode and the primal
-# right); inside another trace, a `jax.grad` included, a program runs without
-# options (`as_written` below).
+# a reverse-mode gradient of the chart lift 36 % off where the lift switched chart
+# (forward mode, the primal and a loop within one chart right); inside another
+# trace, a `jax.grad` included, a program runs without options (`as_written`).
 ONE_SHOT_COMPILE = {"xla_backend_optimization_level": 0}
 
 

@@ -6,7 +6,8 @@ Why this is checked and not assumed: on jaxlib 0.10.2, with the whole process at
 level 0 (`XLA_FLAGS=--xla_backend_optimization_level=0`), the reverse-mode gradient
 of the chart lift of a ball on the plane along a Fourier loop came out 3.06 where
 central differences and the default level give 4.76 (forward mode and the primal
-were right at both levels). jaxroll never compiles a differentiated program at
+were right at both levels, and so was the gradient of a smaller loop that stays in
+one chart: the error comes with a chart switch). jaxroll never compiles a differentiated program at
 level 0 (inside another trace a program runs without options), and the one-shot
 programs are primal; this test runs each of them on the inputs of real calls (two
 convex-on-plane and ball-on-ball plans, a ball-on-plane plan, the equal-balls
