@@ -7,11 +7,12 @@ level 0 (`XLA_FLAGS=--xla_backend_optimization_level=0`), the reverse-mode gradi
 of the chart lift of a ball on the plane along a Fourier loop came out 3.06 where
 central differences and the default level give 4.76 (forward mode and the primal
 were right at both levels, and so was the gradient of a smaller loop that stays in
-one chart: the error comes with a chart switch). jaxroll never compiles a differentiated program at
-level 0 (inside another trace a program runs without options), and the one-shot
-programs are primal; this test runs each of them on the inputs of real calls (two
-convex-on-plane and ball-on-ball plans, a ball-on-plane plan, the equal-balls
-verdict) at both levels and compares every output.
+one chart: the error comes with a chart switch). jaxroll never compiles a
+differentiated program at level 0 (inside another trace a program runs without
+options), and the one-shot programs are primal; this test runs each of them on the
+inputs of every call they get from real calls (plans of an ellipsoid on the plane,
+a ball on a ball and a ball on the plane, the equal-balls verdict) at both levels
+and compares every output.
 """
 
 import equinox as eqx
@@ -36,7 +37,9 @@ ONE_SHOT = (
 
 
 def _leaves(tree):
-    return [x for x in jax.tree_util.tree_leaves(tree) if eqx.is_array(x)]
+    """(key path, array) of each array leaf."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [(jax.tree_util.keystr(k), x) for k, x in flat if eqx.is_array(x)]
 
 
 @pytest.mark.slow
@@ -48,7 +51,7 @@ def test_one_shot_programs_match_the_default_level(monkeypatch):
         assert program.compiler_options == _stored.ONE_SHOT_COMPILE, name
 
         def record(*args, _program=program, _name=name, **kwargs):
-            calls.setdefault(_name, (_program, args, kwargs))
+            calls.setdefault(_name, []).append((_program, args, kwargs))
             return _program(*args, **kwargs)
 
         monkeypatch.setattr(module, name, record)
@@ -72,15 +75,23 @@ def test_one_shot_programs_match_the_default_level(monkeypatch):
     monkeypatch.undo()
     assert set(calls) == {name for _, name in ONE_SHOT}
 
-    for name, (program, args, kwargs) in calls.items():
+    runs = [(name, *call) for name, group in calls.items() for call in group]
+    for name, program, args, kwargs in runs:
         level0 = program(*args, **kwargs)  # top level: with the one-shot options
         default = program.program(*args, **kwargs)  # the same program, no options
         a, b = _leaves(level0), _leaves(default)
         assert len(a) == len(b) > 0, name
-        for x, y in zip(a, b, strict=True):
+        for (path, x), (path_b, y) in zip(a, b, strict=True):
             x, y = np.asarray(x), np.asarray(y)
-            assert x.shape == y.shape and x.dtype == y.dtype, name
+            where = f"{name} {path}"
+            assert path == path_b and x.shape == y.shape and x.dtype == y.dtype, where
             if np.issubdtype(x.dtype, np.inexact):
-                np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-10, err_msg=name)
-            else:
-                np.testing.assert_array_equal(x, y, err_msg=name)
+                # The two compiles round differently and an adaptive lift then takes
+                # slightly other steps: states agree to its global error (1.4e-10
+                # seen in a ball-on-ball plan's 4005 states), far inside the plans'
+                # accepted 1e-9; the level-0 gradient above was off by 36 %.
+                np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8, err_msg=where)
+            elif "num_steps" in path:  # other steps, as above (85 and 87 seen)
+                np.testing.assert_allclose(x, y, rtol=0.1, err_msg=where)
+            else:  # result codes, charts
+                np.testing.assert_array_equal(x, y, err_msg=where)
