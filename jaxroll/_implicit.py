@@ -50,7 +50,7 @@ from ._custom_types import Point
 from ._forms import frame_from_jacobian, jet_from_columns
 from ._misc import as_float, eps, safe_norm
 from ._results import RESULTS, raise_if_failed
-from ._stored import stored_program
+from ._stored import eager_program, stored_program
 from ._surface import (
     AbstractSurface,
     _chart_constant,
@@ -143,11 +143,13 @@ class _AbstractImplicit(AbstractSurface):
     def orientation(self, i):
         return 1
 
+    @eager_program(arrays=("point",))
     def value(self, point: Point) -> Array:
         """The implicit function `F(point)`: negative inside, zero on the surface,
         positive outside. `point` (3,), in the body's frame; batch with `vmap`."""
         return self._value(_check_point(point))
 
+    @eager_program(arrays=("point",))
     def project(self, point: Point) -> Point:
         """The point of the surface on the ray from the centre through `point` (3,)
         (its radial projection; `point` must differ from the centre). Batch with
@@ -195,6 +197,7 @@ class _AbstractImplicit(AbstractSurface):
             x, fu, fv, s_uu * d + r_uu, s_uv * d + r_uv, s_vv * d + r_vv
         )
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         """Chart coordinates of the point where the ray from the centre through
         `point` meets the surface (exact for a point on the surface): `(atan2(y_a,

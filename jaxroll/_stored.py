@@ -38,6 +38,7 @@ import functools
 import gc
 import hashlib
 import importlib.metadata
+import inspect
 import logging
 import os
 import pickle
@@ -56,6 +57,7 @@ __all__ = [
     "CPU_COMPILE",
     "ONE_SHOT_COMPILE",
     "backend_compile_options",
+    "eager_program",
     "one_shot_program",
     "stored_program",
 ]
@@ -561,3 +563,71 @@ def one_shot_program(fn: Callable) -> Callable:
     """`stored_program(eqx.filter_jit(fn))`, compiled with `ONE_SHOT_COMPILE`: for a
     program that each public call runs once, where the compile is most of the time."""
     return stored_program(eqx.filter_jit(fn), compiler_options=ONE_SHOT_COMPILE)
+
+
+def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
+    """`fn` (a function or method written to be traced, as jaxroll's are) run as one
+    compiled program when it is called outside any trace, as JAX's own `jnp`
+    functions are: eagerly, `fn` would run operation by operation, each operation an
+    XLA program compiled on its first use (a sphere's `local_geometry` is ~50 of
+    them) and dispatched at every call. The same holds under an eager `jax.vmap`,
+    `jax.grad` or `jax.jvp` (no `jit` around them): there the program is batched or
+    differentiated as one call. Inside a staged trace (a `jit`, jaxroll's own
+    programs, a `lax` loop's body) `fn` runs as written, inlined into the outer
+    program.
+
+    The program is `stored_program(eqx.filter_jit(fn), store=False)`: array
+    arguments are traced, everything else is static. So that one program serves
+    every value, the arguments named in `arrays` are made arrays first when given as
+    Python lists, tuples or numbers (a list `[0.1, 0.2]` would otherwise be two
+    static floats, compiled into the program),
+    and a concrete integer scalar array (a chart index) becomes a Python int, as
+    jaxroll's static chart dispatch reads it anyway. An argument that does not
+    convert, or arguments that do not match the signature, go to `fn` as given, so
+    that its own error is the one raised."""
+    if fn is None:
+        return functools.partial(eager_program, arrays=arrays)
+    program = stored_program(eqx.filter_jit(fn), store=False)
+    signature = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if _staged() or jax.config.jax_disable_jit:
+            return fn(*args, **kwargs)
+        try:
+            bound = signature.bind(*args, **kwargs)
+            for name, value in bound.arguments.items():
+                if name in arrays and isinstance(value, (list, tuple, float, int)):
+                    bound.arguments[name] = jax.numpy.asarray(value)
+                elif _is_int_scalar(value):
+                    bound.arguments[name] = int(value)
+        except (TypeError, ValueError):
+            return fn(*args, **kwargs)
+        return program(*bound.args, **bound.kwargs)
+
+    wrapper.program = program
+    return wrapper
+
+
+try:  # whether a `jit` (a staged trace) is among the active traces (private)
+    from jax._src.core import unsafe_am_i_under_a_jit as _under_jit
+except ImportError:  # pragma: no cover
+
+    def _under_jit() -> bool:
+        return True
+
+
+def _staged() -> bool:
+    """Whether a call runs inside a staged trace (any `jit`): then an
+    `eager_program` inlines its function. Without JAX's own test, any active trace
+    counts as staged (the function then runs as written under eager transforms)."""
+    return not _trace_state_clean() and _under_jit()
+
+
+def _is_int_scalar(x) -> bool:
+    return (
+        isinstance(x, (np.ndarray, np.generic, jax.Array))
+        and not isinstance(x, jax.core.Tracer)
+        and np.shape(x) == ()
+        and np.issubdtype(x.dtype, np.integer)
+    )

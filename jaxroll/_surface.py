@@ -33,6 +33,7 @@ from ._forms import (
     jet_from_columns,
 )
 from ._misc import as_float, safe_norm
+from ._stored import eager_program
 
 _INF = math.inf
 
@@ -249,17 +250,20 @@ class AbstractSurface(eqx.Module):
 
     # ---------------------------------------------------------------- public API
 
+    @eager_program(arrays=("q",))
     def embed(self, q: Coords, chart: ChartIndex = 0) -> Point:
         """The point `f_chart(q)` in R^3, in the body's own frame. Shape (3,)."""
         _check_chart(self, chart)
         return _chart_switch(self, chart, self._embed, _check_q(q))
 
+    @eager_program(arrays=("q",))
     def jet(self, q: Coords, chart: ChartIndex = 0) -> tuple[Point, Array, Array]:
         """`(f, J, H)` of the chart at `q`: the point (3,), `J = [f_u f_v]` (3, 2)
         and `H[:, a, b] = d^2 f / dq_a dq_b` (3, 2, 2) (the surface's `_jet`)."""
         _check_chart(self, chart)
         return _chart_switch(self, chart, self._jet, _check_q(q))
 
+    @eager_program(arrays=("q",))
     def frame(self, q: Coords, chart: ChartIndex = 0) -> PointFrame:
         """First-order local data at `q`: a `jr.PointFrame` (point (3,), Gaussian
         frame `[x y n]` (3, 3), `normal_scale`), the same frame as
@@ -278,6 +282,7 @@ class AbstractSurface(eqx.Module):
             )
         return _chart_switch(self, chart, self._frame, q)
 
+    @eager_program(arrays=("q",))
     def local_geometry(self, q: Coords, chart: ChartIndex = 0) -> Geometry:
         """The `jr.Geometry` (frame, metric, curvature, torsion, ...) at `q` in
         `chart` (docs/math.md section 1), without value checks: for code that reports
@@ -293,6 +298,7 @@ class AbstractSurface(eqx.Module):
             return forms_from_jet(val, jac, hess, sign)
         return _chart_switch(self, chart, self._geometry, q)
 
+    @eager_program(arrays=("q",))
     def forms(self, q: Coords, chart: ChartIndex = 0) -> Forms:
         """The `jr.Forms` (metric, curvature, torsion; docs/math.md section 1) at `q`
         in `chart`: the fields of `local_geometry` that the rolling equations read,
@@ -326,6 +332,7 @@ class AbstractSurface(eqx.Module):
             jnp.where(valid, his[chart], -inf),
         )
 
+    @eager_program(arrays=("q",))
     def edge_distance(self, q: Coords, chart: ChartIndex = 0) -> Array:
         """Signed distance (in chart coordinates) from `q` to the edge of the chart's
         domain: positive inside, negative outside, `inf` for an unbounded chart."""
@@ -334,9 +341,11 @@ class AbstractSurface(eqx.Module):
         lo, hi = self._domain_arrays(chart, q.dtype)
         return jnp.min(jnp.minimum(q - lo, hi - q))
 
+    @eager_program(arrays=("q",))
     def in_domain(self, q: Coords, chart: ChartIndex = 0) -> Array:
         return self.edge_distance(q, chart) > 0
 
+    @eager_program(arrays=("point",))
     def inverse(self, point: Point, chart: ChartIndex = 0) -> Coords:
         """Chart coordinates `q` with `f_chart(q)` closest to `point` (exact for a point
         on the surface inside the chart). Default: grid start + Gauss-Newton
@@ -345,12 +354,14 @@ class AbstractSurface(eqx.Module):
         project = lambda x, i: _project_to_chart(self, x, i)
         return _chart_switch(self, chart, project, _check_point(point))
 
+    @eager_program(arrays=("q",))
     def transition(self, q: Coords, src: ChartIndex, dst: ChartIndex) -> Coords:
         """The transition map: coordinates in chart `dst` of the point `f_src(q)`."""
         _check_chart(self, src)
         _check_chart(self, dst)
         return self.inverse(self.embed(q, src), dst)
 
+    @eager_program(arrays=("q",))
     def best_chart(self, q: Coords, chart: ChartIndex) -> tuple[Array, Coords]:
         """The chart of the atlas in which the point `f_chart(q)` is farthest from the
         edge, and its coordinates there. Returns `(chart, q)` (int32 scalar, (2,))."""
@@ -362,6 +373,7 @@ class AbstractSurface(eqx.Module):
         best = jnp.argmax(dists).astype(jnp.int32)
         return best, qs[best]
 
+    @eager_program(arrays=("point",))
     def every_chart(self, point: Point) -> tuple[Array, Array]:
         """The point's coordinates in every chart of the atlas and their signed
         distances to each chart's edge (`inverse`, `edge_distance`): `(qs, dists)`,
@@ -599,6 +611,7 @@ class _AbstractEllipsoidal(AbstractSurface):
     def _jet(self, q, i):
         return _sphere_jet(q, i, *self._axes(q.dtype))
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         point = _check_point(point)
         axes = self._axes(point.dtype)
@@ -708,6 +721,7 @@ class Plane(AbstractSurface):
             torsion=jnp.zeros((2,), dtype),
         )
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         return _check_point(point)[:2]
 
@@ -789,6 +803,7 @@ class Torus(AbstractSurface):
         fvv = jnp.stack([-r * cv * cu, -r * cv * su, -r * sv])
         return jet_from_columns(f, fu, fv, fuu, fuv, fvv)
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         point = _check_point(point)
         R = self.R.astype(point.dtype)
@@ -841,6 +856,7 @@ class Cylinder(AbstractSurface):
         fuu = jnp.stack([-r * cu, -r * su, z])
         return jet_from_columns(f, fu, fv, fuu, zero3, zero3)
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         def inv(x, i):
             return jnp.stack(
@@ -938,6 +954,7 @@ class ParametricSurface(AbstractSurface):
             return self.fn(q)
         return self.fn(q, self.params)
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         if self.inverse_fn is not None:
             return as_float(self.inverse_fn(_check_point(point)))
@@ -1043,6 +1060,7 @@ class Atlas(AbstractSurface):
     def _uses_default(self, hook):
         return all(c._uses_default(hook) for c in self.charts)
 
+    @eager_program(arrays=("point",))
     def inverse(self, point, chart=0):
         return _chart_switch(
             self, chart, lambda x, i: self.charts[i].inverse(x), _check_point(point)

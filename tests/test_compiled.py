@@ -5,6 +5,7 @@ cache reused by a fresh process."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -15,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import raises_structure
 
 import jaxroll as jr
 from jaxroll import _lift
@@ -246,3 +248,83 @@ def test_persistent_cache_is_used_by_a_fresh_process(tmp_path):
     assert not {"flat", "_lift_program"} & set(runs[1]["traced"]), runs[1]["traced"]
     assert any((cache / "programs").glob("*.bin"))
     np.testing.assert_array_equal(runs[0]["final"], runs[1]["final"])
+
+
+# ------------------------------------------------- surface methods called eagerly
+
+
+class _CountedTorus(jr.Torus):
+    """A torus of its own class (so its programs are new to this process) whose chart
+    counts how often it is traced or run."""
+
+    def _embed(self, q, i):
+        _CountedTorus.calls += 1
+        return super()._embed(q, i)
+
+    def _jet(self, q, i):
+        _CountedTorus.calls += 1
+        return super()._jet(q, i)
+
+
+_CountedTorus.calls = 0
+# compiled against op by op: the same operations, rounded alike to a few ulps
+_ULPS = 1e-13 if jnp.zeros(()).dtype == jnp.float64 else 1e-5
+
+
+def test_eager_surface_methods_run_one_program():
+    # Called outside any `jit`, a surface's methods run as one compiled program:
+    # the chart is traced once per method, static chart and shape (a second call with
+    # new coordinates, a list, or a chart given as an integer array, does not trace
+    # it again), where op-by-op each call would run it again.
+    t = _CountedTorus(2.2, 0.6)
+    q = jnp.array([0.3, -0.2])
+    first = t.local_geometry(q, 1)
+    traced = _CountedTorus.calls
+    assert traced > 0
+    second = t.local_geometry(q + 0.1, 1)
+    also = t.local_geometry([0.4, -0.1], jnp.asarray(1, jnp.int32))
+    assert _CountedTorus.calls == traced
+    # the values of the methods as written (op by op), to rounding
+    with jax.disable_jit():
+        ref = [t.local_geometry(x, 1) for x in (q, q + 0.1, jnp.array([0.4, -0.1]))]
+    assert _CountedTorus.calls > traced  # as written, it runs each time
+    for got, want in zip((first, second, also), ref, strict=True):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(
+                np.asarray(a), np.asarray(b), rtol=_ULPS, atol=_ULPS
+            )
+    # errors are the methods' own
+    with pytest.raises(ValueError, match="charts 0..2"):
+        t.embed(q, 7)
+    with raises_structure(ValueError, "shape \\(2,\\)"):
+        t.embed(jnp.zeros(3), 0)
+
+
+def test_eager_vmap_and_grad_of_surface_methods():
+    # Under an eager `jax.vmap` or `jax.grad` (no `jit` around them) the program is
+    # batched or differentiated as one call; inside a `jit` the method is inlined.
+    t = _CountedTorus(2.2, 0.6)
+    qs = jnp.asarray(np.random.default_rng(3).uniform(-1.0, 1.0, (7, 2)))
+    batched = jax.vmap(t.best_chart, (0, None))(qs, 0)
+    n = _CountedTorus.calls
+    again = jax.vmap(t.best_chart, (0, None))(qs[::-1], 0)
+    assert _CountedTorus.calls == n  # the batched program, not traced again
+    for i in range(len(qs)):
+        c, qb = t.best_chart(qs[i], 0)
+        assert int(batched[0][i]) == int(c) == int(again[0][len(qs) - 1 - i])
+        np.testing.assert_allclose(
+            np.asarray(batched[1][i]), np.asarray(qb), atol=_ULPS
+        )
+    # the gradient of one coordinate of the chart, against central differences
+    f = lambda q: t.embed(q, 2)[0]
+    g = np.asarray(jax.grad(f)(qs[0]))
+    f64 = qs.dtype == jnp.float64
+    eps = 1e-6 if f64 else 1e-2
+    fd = [(f(qs[0] + eps * e) - f(qs[0] - eps * e)) / (2 * eps) for e in jnp.eye(2)]
+    tol = 1e-7 if f64 else 1e-3
+    np.testing.assert_allclose(g, np.asarray(fd), rtol=tol, atol=tol)
+    # inside a jit: the chart's operations, no nested program
+    jaxpr = str(jax.make_jaxpr(lambda q: t.frame(q, 0).frame)(qs[0]))
+    assert "cos" in jaxpr and not {"frame", "embed"} & set(
+        re.findall(r"name=(\w+)", jaxpr)
+    )
