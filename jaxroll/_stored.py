@@ -580,11 +580,13 @@ def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
     arguments are traced, everything else is static. So that one program serves
     every value, the arguments named in `arrays` are made arrays first when given as
     Python lists, tuples or numbers (a list `[0.1, 0.2]` would otherwise be two
-    static floats, compiled into the program),
-    and a concrete integer scalar array (a chart index) becomes a Python int, as
-    jaxroll's static chart dispatch reads it anyway. An argument that does not
-    convert, or arguments that do not match the signature, go to `fn` as given, so
-    that its own error is the one raised."""
+    static floats, compiled into the program), and a concrete integer scalar array
+    (a chart index) becomes a Python int, as jaxroll's static chart dispatch reads
+    it anyway. Arguments that do not match the signature, or that do not convert, go
+    to `fn` as given, so that its own error is the one raised.
+
+    Used on the surfaces' public methods (`jaxroll/_surface.py`, `_implicit.py`);
+    `python bench/bench_eager.py` measures them."""
     if fn is None:
         return functools.partial(eager_program, arrays=arrays)
     program = stored_program(eqx.filter_jit(fn), store=False)
