@@ -1,12 +1,29 @@
 """Small numerical helpers shared by several modules."""
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 
 def default_float():
     """The floating dtype JAX uses now (float64 when `jax_enable_x64` is on)."""
     return jnp.zeros(()).dtype
+
+
+def static_int(x) -> int | None:
+    """`x` as a Python int when it is an integer known at trace time (a Python or
+    NumPy integer, not a bool, or a concrete 0-d integer array), else None."""
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return int(x)
+    if (
+        isinstance(x, (np.ndarray, jax.Array))
+        and not isinstance(x, jax.core.Tracer)
+        and x.shape == ()
+        and jnp.issubdtype(x.dtype, jnp.integer)
+    ):
+        return int(x)
+    return None
 
 
 def as_float(x) -> Array:

@@ -53,6 +53,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from ._misc import static_int
+
 __all__ = [
     "CPU_COMPILE",
     "ONE_SHOT_COMPILE",
@@ -601,13 +603,12 @@ def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
             for name, value in bound.arguments.items():
                 if name in arrays and isinstance(value, (list, tuple, float, int)):
                     bound.arguments[name] = jax.numpy.asarray(value)
-                elif _is_int_scalar(value):
-                    bound.arguments[name] = int(value)
+                elif (k := static_int(value)) is not None:
+                    bound.arguments[name] = k
         except (TypeError, ValueError):
             return fn(*args, **kwargs)
         return program(*bound.args, **bound.kwargs)
 
-    wrapper.program = program
     return wrapper
 
 
@@ -624,12 +625,3 @@ def _staged() -> bool:
     `eager_program` inlines its function. Without JAX's own test, any active trace
     counts as staged (the function then runs as written under eager transforms)."""
     return not _trace_state_clean() and _under_jit()
-
-
-def _is_int_scalar(x) -> bool:
-    return (
-        isinstance(x, (np.ndarray, np.generic, jax.Array))
-        and not isinstance(x, jax.core.Tracer)
-        and np.shape(x) == ()
-        and np.issubdtype(x.dtype, np.integer)
-    )

@@ -32,7 +32,7 @@ from ._forms import (
     frame_from_jacobian,
     jet_from_columns,
 )
-from ._misc import as_float, safe_norm
+from ._misc import as_float, safe_norm, static_int
 from ._stored import eager_program
 
 _INF = math.inf
@@ -391,16 +391,7 @@ def _static_chart(chart: ChartIndex) -> int | None:
     """`chart` as a Python int when it is known at trace time (a Python or NumPy
     integer, or a concrete 0-d integer array: eagerly, a switch would compile a
     program of every branch), else None."""
-    if isinstance(chart, (int, np.integer)) and not isinstance(chart, bool):
-        return int(chart)
-    if (
-        isinstance(chart, (np.ndarray, jax.Array))
-        and not isinstance(chart, jax.core.Tracer)
-        and chart.shape == ()
-        and jnp.issubdtype(chart.dtype, jnp.integer)
-    ):
-        return int(chart)
-    return None
+    return static_int(chart)
 
 
 def _chart_switch(surface: AbstractSurface, chart: ChartIndex, fn: Callable, x):
