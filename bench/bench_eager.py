@@ -11,10 +11,14 @@ Every (tree, round) is a fresh process (float64, CPU, no persistent cache); rows
 - `first_s`: the first call of the method in the process (trace + compile + run;
   the process has already run nothing but the import and a warm-up `jnp` op);
 - `later_ms`: the median of 30 later calls with new coordinates (each `q + k * 1e-3`,
-  the addition done beforehand).
+  or the point scaled by `1 + k * 1e-3`, computed beforehand).
 
-Methods: `local_geometry(q, 0)`, `transition(q, 0, 1)`, and `jax.vmap(local_geometry)`
-over 256 points (eager vmap), on a sphere, an ellipsoid, a torus and a superquadric.
+Rows: `local_geometry(q, 0)`, `transition(q, 0, last chart)` and
+`jax.vmap(local_geometry)` over 256 points (eager vmap) on a sphere, an ellipsoid, a
+torus and a superquadric; every other method `eager_program` wraps on the ellipsoid
+(`embed`, `jet`, `frame`, `forms`, `edge_distance`, `in_domain`, `best_chart` at
+`(q, 0)`; `inverse`, `every_chart` of a point in R^3), and the implicit surface's
+`value` and `project` on the superquadric.
 
     python bench/bench_eager.py [--repeat 3] [--tree /tmp/before=before --tree .=after]
         [--out bench/results/eager.json]
@@ -30,6 +34,8 @@ import sys
 import time
 from pathlib import Path
 
+from startup import _commit  # bench/ is on the path of `python bench/...`
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
@@ -39,7 +45,27 @@ SURFACES = {
     "torus": "jr.Torus(2.0, 0.7)",
     "superquadric": "jr.Superquadric(1.0, 0.8, 1.2, 0.6, 0.6)",
 }
+# (surface, method) rows: three methods on every surface, and every other method that
+# `eager_program` wraps on the ellipsoid (`value` and `project` on the superquadric,
+# the implicit surface)
 METHODS = ("local_geometry", "transition", "vmap_local_geometry")
+OTHERS = {
+    "ellipsoid": (
+        "embed",
+        "jet",
+        "frame",
+        "forms",
+        "edge_distance",
+        "in_domain",
+        "inverse",
+        "best_chart",
+        "every_chart",
+    ),
+    "superquadric": ("value", "project"),
+}
+ROWS = [(s, m) for s in SURFACES for m in METHODS] + [
+    (s, m) for s, ms in OTHERS.items() for m in ms
+]
 
 
 def _child(surface: str, method: str) -> dict:
@@ -57,12 +83,22 @@ def _child(surface: str, method: str) -> dict:
     Q = jnp.asarray(np.random.default_rng(0).uniform(-0.5, 0.5, (256, 2)))
     Qs = [Q + k * 1e-3 for k in range(31)]
     jax.block_until_ready((qs, Qs))
-    if method == "local_geometry":
-        call = lambda k: s.local_geometry(qs[k], 0)
-    elif method == "transition":
+    # points in R^3 for the methods that take one (built without jaxroll, so that no
+    # method has run before the first timed call)
+    point = jnp.array([0.5, 0.4, 0.6])
+    points = [point * (1 + k * 1e-3) for k in range(31)]
+    jax.block_until_ready(points)
+    if method == "transition":
         call = lambda k: s.transition(qs[k], 0, s.num_charts - 1)
-    else:
+    elif method == "vmap_local_geometry":
         call = lambda k: jax.vmap(s.local_geometry, (0, None))(Qs[k], 0)
+    elif method in ("inverse", "value", "project"):
+        call = lambda k: getattr(s, method)(points[k])
+    elif method == "every_chart":
+        call = lambda k: s.every_chart(points[k])
+    else:  # embed, jet, frame, local_geometry, forms, edge_distance, in_domain,
+        # best_chart: (q, chart)
+        call = lambda k: getattr(s, method)(qs[k], 0)
     t = time.perf_counter()
     jax.block_until_ready(call(0))
     first = time.perf_counter() - t
@@ -72,15 +108,6 @@ def _child(surface: str, method: str) -> dict:
         jax.block_until_ready(call(k))
         later.append(time.perf_counter() - t)
     return {"first_s": first, "later_ms": 1e3 * statistics.median(later)}
-
-
-def _commit(path: str) -> str:
-    """The tree's commit, with "+ changes" when it differs from it."""
-    git = lambda *a: subprocess.run(
-        ["git", "-C", str(path), *a], capture_output=True, text=True
-    ).stdout.strip()
-    dirty = git("status", "--porcelain", "--untracked-files=no")
-    return git("rev-parse", "--short", "HEAD") + (" + changes" if dirty else "")
 
 
 def main() -> None:
@@ -98,19 +125,18 @@ def main() -> None:
     ]
     runs: dict = {}
     for _ in range(args.repeat):
-        for surface in SURFACES:
-            for method in METHODS:
-                for path, label in trees:
-                    env = dict(os.environ, PYTHONPATH=str(Path(path).resolve()))
-                    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-                    out = subprocess.run(
+        for surface, method in ROWS:
+            for path, label in trees:
+                env = dict(os.environ, PYTHONPATH=str(Path(path).resolve()))
+                env.pop("JAX_COMPILATION_CACHE_DIR", None)
+                out = subprocess.run(
                         [sys.executable, __file__, "--child", surface, method],
                         env=env, capture_output=True, text=True, timeout=600,
                     )  # fmt: skip
-                    if out.returncode != 0:
-                        raise SystemExit(out.stderr[-2000:])
-                    r = json.loads(out.stdout.strip().splitlines()[-1])
-                    runs.setdefault((surface, method, label), []).append(r)
+                if out.returncode != 0:
+                    raise SystemExit(out.stderr[-2000:])
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                runs.setdefault((surface, method, label), []).append(r)
     rows = []
     for (surface, method, label), rs in runs.items():
         rows.append(
@@ -122,7 +148,7 @@ def main() -> None:
                 "later_ms": round(statistics.median(r["later_ms"] for r in rs), 3),
             }
         )
-    git = "; ".join(f"{label} {_commit(path)}" for path, label in trees)
+    git = "; ".join(f"{label} {_commit(Path(path))}" for path, label in trees)
     result = {
         "title": "Surface methods called eagerly: first call and later calls",
         "machine": {
