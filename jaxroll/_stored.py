@@ -191,13 +191,29 @@ def _is_array(x) -> bool:
 
 class _Recall(eqx.Module):
     """One stored program ready to call: the deserialized export, compiled on first
-    use, and the output structure."""
+    use, and the output structure.
+
+    Two `jit`s of the export: `placed`, for calls whose arrays are all on the
+    default device (`sharding`), which states that placement (`in_shardings`), and
+    `call` for any other. A `jit` without `in_shardings` compiles once per pattern
+    of committed arguments, and a stored program's outputs are committed where the
+    user's fresh arrays are not: `placed` runs one program for both (and for a
+    `prepare`d compile, made from fresh arrays)."""
 
     call: Callable = eqx.field(static=True)
+    placed: Callable = eqx.field(static=True)
+    sharding: Any = eqx.field(static=True)
     out_structure: Any = eqx.field(static=True)
 
+    def program_for(self, arrays) -> Callable:
+        if all(
+            isinstance(a, jax.Array) and a.sharding == self.sharding for a in arrays
+        ):
+            return self.placed
+        return self.call
+
     def __call__(self, arrays):
-        outs = self.call(*arrays)
+        outs = self.program_for(arrays)(*arrays)
         return jax.tree.map(
             lambda s: outs[s.i] if isinstance(s, _Slot) else s,
             self.out_structure,
@@ -207,6 +223,84 @@ class _Recall(eqx.Module):
 
 _MEMORY: dict[tuple, _Recall | None] = {}
 _LOCK = threading.RLock()
+
+
+class _Pending:
+    """A `_MEMORY` entry being exported or read by one thread; others wait for it."""
+
+    __slots__ = ("_done", "_value")
+
+    def __init__(self):
+        self._done = threading.Event()
+        self._value = None
+
+    def set(self, value) -> None:
+        self._value = value
+        self._done.set()
+
+    def get(self):
+        self._done.wait()
+        return self._value
+
+
+# ---------------------------------------------------------------- compile ahead
+#
+# A public call that runs several programs one after another (a planner: candidates,
+# refinement, final lift) can have the later ones compiled while the earlier ones
+# trace, compile and run: XLA's compile releases the GIL, so on a machine with two or
+# more cores it runs beside the caller's work. Two background threads: the programs
+# prepared are traced one at a time, in order (tracing is Python, under the GIL),
+# and each compiles while the next one is traced.
+
+_AHEAD_ENV = "JAXROLL_COMPILE_AHEAD"
+_EXECUTOR = None
+_TRACING = threading.Lock()
+
+
+def compile_ahead() -> bool:
+    """Whether jaxroll compiles a call's later programs in a background thread while
+    the earlier ones run (`$JAXROLL_COMPILE_AHEAD`: `1`/`0`; default: on where this
+    process may use two or more CPU cores). The programs and results are the same
+    either way; only first calls get shorter."""
+    value = os.environ.get(_AHEAD_ENV, "").strip().lower()
+    if value in ("1", "on", "true", "yes"):
+        return True
+    if value in ("0", "off", "false", "no"):
+        return False
+    if value:
+        raise ValueError(
+            f"${_AHEAD_ENV}={os.environ[_AHEAD_ENV]!r}: expected 1 (compile "
+            "a call's later programs in a background thread) or 0 (do not); unset "
+            "it for the default (on with two or more CPU cores)."
+        )
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return cores > 1
+
+
+def _no_wait() -> None:
+    return None
+
+
+def _submit(task: Callable[[], None]) -> Callable[[], None]:
+    global _EXECUTOR
+    import concurrent.futures
+
+    with _LOCK:
+        if _EXECUTOR is None:
+            # Not a daemon thread: the interpreter waits for a compile in progress at
+            # exit instead of killing the thread inside XLA.
+            _EXECUTOR = concurrent.futures.ThreadPoolExecutor(
+                max_workers=2, thread_name_prefix="jaxroll-compile"
+            )
+        future = _EXECUTOR.submit(task)
+
+    def wait() -> None:
+        concurrent.futures.wait([future])
+
+    return wait
 
 
 def _write(path: Path, payload: bytes) -> None:
@@ -230,7 +324,16 @@ def _recall_from(payload: bytes, compiler_options: dict | None) -> _Recall:
         raise ValueError("stored program of another format")
     exported = jax.export.deserialize(bytearray(record["exported"]))
     call = jax.jit(exported.call, compiler_options=compiler_options)
-    return _Recall(call, record["out_structure"])
+    device = jax.config.jax_default_device or jax.devices()[0]
+    if isinstance(device, str):  # a platform name: its first device
+        device = jax.devices(device)[0]
+    sharding = jax.sharding.SingleDeviceSharding(device)
+    placed = call
+    if exported.nr_devices == 1:
+        placed = jax.jit(
+            exported.call, in_shardings=sharding, compiler_options=compiler_options
+        )
+    return _Recall(call, placed, sharding, record["out_structure"])
 
 
 def _export(fn, treedef, statics, arrays):
@@ -470,22 +573,33 @@ def stored_program(
         finally:
             gc.enable()
 
-    def as_written(args, kwargs):
-        # The top-level program, or `fn` inside another trace (they differ only in
-        # compiler options, which JAX takes on the outermost `jit` alone)
-        if _inside_trace(jax.tree.leaves((args, kwargs))):
-            return fn(*args, **kwargs)
-        return top_level()["program"](*args, **kwargs)
-
     def _call(*args, **kwargs):
+        route = _route(args, kwargs)
+        if route is None:  # inside another trace
+            return fn(*args, **kwargs)
+        program, recall, arrays = route
+        if recall is None:  # not stored, or cannot be: run as written
+            return program(*args, **kwargs)
+        return recall([jax.numpy.asarray(a) for a in arrays])
+
+    def _route(args, kwargs):
+        """How a call runs: None inside another trace (then `fn` as written: it
+        differs from the top-level program only in compiler options, which JAX takes
+        on the outermost `jit` alone), else `(program, recall, arrays)`: the
+        top-level program, the stored program (None if the call is not stored) and
+        the call's array leaves. Concurrent first calls with one key (a `prepare`d
+        compile and the call) export or read the stored program once."""
         folder = _store_dir() if store else None
         if folder is None or jax.config.jax_disable_jit:
-            return as_written(args, kwargs)
+            if _inside_trace(jax.tree.leaves((args, kwargs))):
+                return None
+            return top_level()["program"], None, None
         leaves, treedef = jax.tree.flatten((args, kwargs))
         if _inside_trace(leaves):
-            return fn(*args, **kwargs)
+            return None
         arrays = [x for x in leaves if _is_array(x)]
         statics = [_ARRAY if _is_array(x) else x for x in leaves]
+        program = top_level()
         try:
             static_text = (
                 _canon_treedef(treedef)
@@ -494,40 +608,82 @@ def stored_program(
             )
         except _Unsafe as e:
             _LOG.debug("%s: not stored, static part %r", name, e.args[0])
-            # (not inside a trace: checked above)
-            return top_level()["program"](*args, **kwargs)
+            return program["program"], None, None
         avals = tuple((np.shape(a), np.dtype(a.dtype).str, _weak(a)) for a in arrays)
         config = (
             bool(jax.config.jax_enable_x64),
             str(jax.config.jax_numpy_rank_promotion),
             jax.default_backend(),
         )
-        program = top_level()
         mem_key = (name, static_text, avals, config, program["text"], str(folder))
         with _LOCK:
-            if mem_key not in _MEMORY:
-                digest = hashlib.sha256(
-                    repr(
-                        (name, static_text, avals, config, _environment_digest())
-                    ).encode()
-                ).hexdigest()
-                _MEMORY[mem_key] = _load_or_export(
-                    name,
-                    fn,  # traced inside the export's own `jax.jit`
-                    folder / f"{digest}.bin",
-                    treedef,
-                    statics,
-                    arrays,
-                    program["options"],
+            entry = _MEMORY.get(mem_key)
+            owner = entry is None
+            if owner:
+                entry = _MEMORY[mem_key] = _Pending()
+        if owner:
+            digest = hashlib.sha256(
+                repr((name, static_text, avals, config, _environment_digest())).encode()
+            ).hexdigest()
+            try:
+                entry.set(
+                    _load_or_export(
+                        name,
+                        fn,  # traced inside the export's own `jax.jit`
+                        folder / f"{digest}.bin",
+                        treedef,
+                        statics,
+                        arrays,
+                        program["options"],
+                    )
                 )
-            recall = _MEMORY[mem_key]
-        if recall is None:  # cannot be stored: run as written
-            return program["program"](*args, **kwargs)
-        return recall([jax.numpy.asarray(a) for a in arrays])
+            except BaseException:
+                entry.set(None)
+                with _LOCK:
+                    del _MEMORY[mem_key]
+                raise
+        recall = entry.get()
+        return program["program"], recall, arrays
+
+    def prepare(*args, **kwargs) -> Callable[[], None]:
+        """Start compiling the program for a call with arguments like these (same
+        static parts, array shapes and dtypes; any values) in jaxroll's background
+        compile thread, so that it compiles while the caller does other work; the
+        call itself then finds the program compiled. Returns `wait()`, which blocks
+        until the compile has ended (call it right before the call, so the two do
+        not compile the same program twice). Nothing runs, and nothing is raised
+        here: a compile that fails is left to the call, which raises its own error.
+        A no-op (`wait` returns at once) with `compile_ahead()` false, under
+        `jax.disable_jit()` or inside a trace."""
+        if not compile_ahead() or jax.config.jax_disable_jit:
+            return _no_wait
+        if _inside_trace(jax.tree.leaves((args, kwargs))):
+            return _no_wait
+        return _submit(functools.partial(_compile_only, args, kwargs))
+
+    def _compile_only(args, kwargs):
+        try:
+            # Tracing holds the GIL: one background trace at a time, in the order
+            # the programs were prepared, each compile (without the GIL) beside the
+            # next one's trace.
+            with _TRACING:
+                route = _route(args, kwargs)
+                if route is None:
+                    return
+                program, recall, arrays = route
+                if recall is None:
+                    lowered = program.lower(*args, **kwargs)
+                else:
+                    arrays = [jax.numpy.asarray(a) for a in arrays]
+                    lowered = recall.program_for(arrays).lower(*arrays)
+            lowered.compile()
+        except Exception as e:  # the call raises its own error
+            _LOG.debug("%s: not compiled ahead: %r", name, e)
 
     # As `eqx.filter_jit`'s wrapper: `__wrapped__` is the function as written (to
     # inline it in another program), `lower` lowers the program as written.
     wrapper.__wrapped__ = getattr(fn, "__wrapped__", fn)
+    wrapper.prepare = prepare
     if hasattr(fn, "lower"):
         wrapper.lower = fn.lower
     wrapper.program = fn
@@ -557,7 +713,7 @@ def stored_program(
 # Not for differentiated programs: on jaxlib 0.10.2 a whole process at level 0 gave
 # a reverse-mode gradient of the chart lift 36 % off where the lift switched chart
 # (forward mode, the primal and a loop within one chart right); inside another
-# trace, a `jax.grad` included, a program runs without options (`as_written`).
+# trace, a `jax.grad` included, a program runs without options (`fn` as written).
 ONE_SHOT_COMPILE = {"xla_backend_optimization_level": 0}
 
 

@@ -9,6 +9,7 @@ not hide a retrace.
 """
 
 import contextlib
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -22,12 +23,15 @@ from jaxroll._plan import _search
 from jaxroll._plan._search import equivalent_ball_candidates, middle_radius
 
 _TRACES: list[str] = []
+_THREADS: dict[str, list[str]] = {}  # function name -> the threads that traced it
 _ACTIVE = [False]
 
 
 def _listener(event, duration, **kwargs):
     if _ACTIVE[0] and event.endswith("jaxpr_trace_duration"):
-        _TRACES.append(str(kwargs.get("fun_name", "?")))
+        name = str(kwargs.get("fun_name", "?"))
+        _TRACES.append(name)
+        _THREADS.setdefault(name, []).append(threading.current_thread().name)
 
 
 jax.monitoring.register_event_duration_secs_listener(_listener)
@@ -35,8 +39,10 @@ jax.monitoring.register_event_duration_secs_listener(_listener)
 
 @contextlib.contextmanager
 def traces():
-    """Collects the names of the functions traced inside the block."""
+    """Collects the names of the functions traced inside the block (and in
+    `_THREADS`, the threads that traced them)."""
     _TRACES.clear()
+    _THREADS.clear()
     _ACTIVE[0] = True
     try:
         yield _TRACES
@@ -138,7 +144,7 @@ def test_planner_stages_reuse_programs_across_axes():
 
 
 @pytest.mark.slow
-def test_ellipsoid_plan_second_axes_no_retrace():
+def test_ellipsoid_plan_second_axes_no_retrace(monkeypatch):
     rng = np.random.default_rng(5)
     p0 = jnp.asarray(
         np.concatenate(
@@ -146,8 +152,15 @@ def test_ellipsoid_plan_second_axes_no_retrace():
         )
     )
     pf = jnp.asarray([0.3, -1.0, 1.0, -0.5, -1.2])
-    res = jr.plan(jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()), p0, pf)
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    with traces() as t:
+        res = jr.plan(jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()), p0, pf)
     assert res.status == "converged"
+    # the refinement and the final lift, compiled ahead while the candidates were
+    # built, traced once each, by the compile thread (not again by their calls)
+    for name in ("refine_batch", "_polyline_plan"):
+        assert t.count(name) == 1, t
+        assert _THREADS[name][0].startswith("jaxroll-compile"), _THREADS
     with traces() as t:
         res2 = jr.plan(jr.ContactPair(jr.Ellipsoid(1.1, 0.9, 1.2), jr.Plane()), p0, pf)
     assert t == []
@@ -177,17 +190,24 @@ def test_search_rounds_of_any_size_share_one_program(monkeypatch):
 
     monkeypatch.setattr(_search, "refine_batch", counted)
 
-    def search(tol):
+    def search(tol, ready=None):
         calls.clear()
         return _search.search_rounds(
             pair, p0, pf, make, (1, 2, 3), rounds=3, n_iter=2, rtol=1e-9,
-            atol=1e-9, max_steps=256, tol=tol,
+            atol=1e-9, max_steps=256, tol=tol, ready=ready,
         )  # fmt: skip
 
+    # The refinement compiled ahead, as the planners do (`prepare` from a polyline
+    # of the candidates' shape, zeros): its one trace is the compile thread's.
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
     with traces() as t:
-        v, r = search(tol=0.0)
+        ready = real.prepare(
+            pair, p0, pf, jnp.zeros((1, 5, 2)), (1, 2, 3), 2, 1e-9, 1e-9, 256
+        )
+        v, r = search(tol=0.0, ready=ready)
     assert calls == [(1, 5, 2)] * 7
     assert t.count("refine_batch") == 1, t
+    assert _THREADS["refine_batch"][0].startswith("jaxroll-compile"), _THREADS
     assert v.shape == (5, 2) and np.isfinite(r)
     # a round stops at the first candidate that reaches the target (any residual
     # passes tol = 1e9)

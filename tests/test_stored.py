@@ -5,6 +5,7 @@ returns; calls that cannot be recalled safely (user functions in the arguments,
 tracers, host callbacks) must run as written and store nothing."""
 
 import gc
+import threading
 
 import equinox as eqx
 import jax
@@ -338,3 +339,107 @@ def test_damaged_file_is_replaced(store):
     # exported again and rewritten
     _stored._MEMORY.clear()
     assert _stored.pickle.loads(path.read_bytes())["program"].endswith("_toy")
+
+
+# ---------------------------------------------------------------- compile ahead
+
+_TRACED_IN: list[str] = []  # the thread of every trace of `_toy_ahead`
+_COMPILES: list[str] = []
+_COUNTING = [False]
+
+
+def _compile_listener(event, duration, **kwargs):
+    if _COUNTING[0] and event.endswith("backend_compile_duration"):
+        _COMPILES.append(str(kwargs.get("fun_name", "?")))
+
+
+jax.monitoring.register_event_duration_secs_listener(_compile_listener)
+
+
+@_stored.stored_program
+@eqx.filter_jit
+def _toy_ahead(x, scale: float, w=0.0):
+    _TRACED_IN.append(threading.current_thread().name)
+    if scale < 0:
+        raise ValueError("_toy_ahead: scale must be >= 0")
+    return jnp.cos(x) * scale + w
+
+
+def _call_counting_compiles(fn, *args):
+    _COMPILES.clear()
+    _COUNTING[0] = True
+    try:
+        return fn(*args), list(_COMPILES)
+    finally:
+        _COUNTING[0] = False
+
+
+@pytest.mark.parametrize("stored", [False, True], ids=["as-written", "stored"])
+def test_prepare_compiles_in_the_background_for_the_call(stored, request, monkeypatch):
+    # `prepare` traces and compiles in jaxroll's compile thread, from arguments of
+    # the call's structure (other values); the call then neither traces nor
+    # compiles, and computes with its own values. Stored: the call runs the
+    # prepared recall, whose arguments (one of them a stored program's committed
+    # output, the other the user's) are placed alike.
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    assert _stored.compile_ahead()
+    if stored:
+        request.getfixturevalue("store")
+    n = 6 if stored else 5  # a structure not compiled before in this process
+    x = jnp.linspace(0.0, 1.0, n)
+    if stored:  # an argument that is the output of another stored program
+        x = _toy(x, 1.0, "a")["y"]
+    w = jnp.asarray(np.arange(n) * 0.5)  # the user's
+    _TRACED_IN.clear()
+    wait = _toy_ahead.prepare(jnp.zeros(n), 2.0, jnp.zeros(n))
+    wait()
+    assert len(_TRACED_IN) == 1 and _TRACED_IN[0].startswith("jaxroll-compile")
+    y, compiles = _call_counting_compiles(_toy_ahead, x, 2.0, w)
+    assert len(_TRACED_IN) == 1 and compiles == []
+    expected = np.cos(np.asarray(x)) * 2.0 + np.arange(n) * 0.5
+    np.testing.assert_allclose(np.asarray(y), expected, rtol=1e-15)
+
+
+def test_a_call_beside_its_prepare_exports_once(store, monkeypatch):
+    # The call does not wait for the prepared compile: one of the two exports the
+    # program, the other waits for it (one export, one file).
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    exports = _CountExports(monkeypatch)
+    x = jnp.linspace(0.0, 1.0, 7)
+    wait = _toy_ahead.prepare(x, 3.0)
+    y = _toy_ahead(x, 3.0)
+    wait()
+    assert exports.n == 1 and len(_files(store, ".bin")) == 1
+    np.testing.assert_allclose(np.asarray(y), np.cos(np.asarray(x)) * 3.0, rtol=1e-15)
+
+
+def test_prepare_does_nothing_where_it_cannot_help(monkeypatch):
+    x = jnp.linspace(0.0, 1.0, 8)
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "0")
+    assert not _stored.compile_ahead()
+    _TRACED_IN.clear()
+    _toy_ahead.prepare(x, 4.0)()
+    assert _TRACED_IN == []  # nothing ahead: the call traces, in the caller's thread
+    _toy_ahead(x, 4.0)
+    assert _TRACED_IN == [threading.current_thread().name]
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    _TRACED_IN.clear()
+    with jax.disable_jit():
+        _toy_ahead.prepare(x, 5.0)()
+    # inside a trace: the program is inlined in the outer one, nothing to prepare
+    jax.jit(lambda x: (_toy_ahead.prepare(x, 6.0)(), x)[1])(x)
+    assert _TRACED_IN == []
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "sometimes")
+    with pytest.raises(ValueError, match="JAXROLL_COMPILE_AHEAD='sometimes'"):
+        _stored.compile_ahead()
+
+
+def test_prepare_leaves_a_failing_compile_to_the_call(monkeypatch):
+    # a trace-time error in the background is not raised there: the call raises it
+    monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    x = jnp.linspace(0.0, 1.0, 9)
+    _TRACED_IN.clear()
+    _toy_ahead.prepare(x, -1.0)()
+    assert len(_TRACED_IN) == 1 and _TRACED_IN[0].startswith("jaxroll-compile")
+    with pytest.raises(ValueError, match="scale must be >= 0"):
+        _toy_ahead(x, -1.0)

@@ -47,7 +47,12 @@ from .._types import (
     timed_by_length,
 )
 from ._ball_plan import LAYOUT, ball_plan_polylines, split_vertices
-from ._search import equivalent_ball_candidates, middle_radius, search_rounds
+from ._search import (
+    equivalent_ball_candidates,
+    middle_radius,
+    refine_batch,
+    search_rounds,
+)
 
 
 def _tols(dtype):
@@ -160,22 +165,38 @@ def _searched_plan(
     """`search_rounds` over the candidates `make(k)` (free vertices `free`), then the
     best polyline's plan; `meter` counts the rounds and the final lift."""
     rtol, atol, tol, _, max_steps = options
-    with Progress(meter, total=rounds + 1) as bar:
-        v, _ = search_rounds(
-            pair,
-            p0,
-            pf,
-            make,
-            free,
-            rounds=rounds,
-            n_iter=n_iter,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            tol=tol,
-            bar=bar,
-        )
-        return _polyline_plan(pair, p0, pf, v, layout, options)
+    free = tuple(int(i) for i in free)
+    # The refinement and the final lift compile in the background while the first
+    # candidates are built (`compile_ahead`): their arguments' structure is known
+    # now, polylines of `n` vertices.
+    n = sum(k for _, k in layout) - len(layout) + 1
+    v = jnp.zeros((n, 2), p0.coords.dtype)
+    refine_ready = refine_batch.prepare(
+        pair, p0, pf, v[None], free, n_iter, rtol, atol, max_steps
+    )
+    final_ready = _polyline_plan.prepare(pair, p0, pf, v, layout, options)
+    try:
+        with Progress(meter, total=rounds + 1) as bar:
+            v, _ = search_rounds(
+                pair,
+                p0,
+                pf,
+                make,
+                free,
+                rounds=rounds,
+                n_iter=n_iter,
+                rtol=rtol,
+                atol=atol,
+                max_steps=max_steps,
+                tol=tol,
+                bar=bar,
+                ready=refine_ready,
+            )
+            final_ready()
+            return _polyline_plan(pair, p0, pf, v, layout, options)
+    finally:  # no background compile outlives the call (an error above included)
+        refine_ready()
+        final_ready()
 
 
 @one_shot_program

@@ -164,12 +164,14 @@ def search_rounds(
     max_steps,
     tol,
     bar=None,
+    ready=None,
 ):
     """Refine rounds of candidates (`make_candidates(k)` for round k, one
     `refine_batch` call per candidate) until one reaches the target to `tol / 100`:
     returns the best vertices refined so far and its residual norm (inf if every
     one was non-finite). `bar` (a `jr.Progress`) counts the rounds (all
-    of them when the search stops early)."""
+    of them when the search stops early). `ready()`, if given, is called once,
+    right before the first `refine_batch` call (`refine_batch.prepare`'s wait)."""
     free = tuple(int(i) for i in free)
     best_v, best_r = None, np.inf
     for k in range(rounds):
@@ -179,6 +181,9 @@ def search_rounds(
         # first, then `restarts`) would compile the program once per size, and the
         # round stops at the first candidate that reaches the target.
         for i in range(candidates.shape[0]):
+            if ready is not None:
+                ready()
+                ready = None
             v, r = refine_batch(
                 pair, p0, pf, candidates[i : i + 1], free, n_iter, rtol, atol, max_steps
             )
