@@ -221,7 +221,7 @@ class _Recall(eqx.Module):
         )
 
 
-_MEMORY: dict[tuple, _Recall | None] = {}
+_MEMORY: dict[tuple, "_Pending"] = {}  # each holds a `_Recall` or None (not stored)
 _LOCK = threading.RLock()
 
 
