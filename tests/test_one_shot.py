@@ -54,6 +54,7 @@ def test_one_shot_programs_match_the_default_level(monkeypatch):
             calls.setdefault(_name, []).append((_program, args, kwargs))
             return _program(*args, **kwargs)
 
+        record.prepare = program.prepare  # a searched plan compiles ahead through it
         monkeypatch.setattr(module, name, record)
 
     p0 = jnp.array([0.1, 0.2, 0.0, 0.0, 0.0])
