@@ -143,6 +143,12 @@ def ball_plan_polylines(pair, p0: Config, pf: Config):
     return vertices, Config(coords, charts)
 
 
+def layout_vertices(layout=LAYOUT) -> int:
+    """The number of vertices of a plan with this `layout` (`split_vertices`'s: each
+    piece shares its first vertex with the previous one's last); 22 for LAYOUT."""
+    return sum(n for _, n in layout) - len(layout) + 1
+
+
 def split_vertices(vertices: Array, layout=LAYOUT):
     """Split a plan's vertices back into its (role, polyline) pieces: `layout` is
     `((role, vertex count), ...)`, each piece sharing its first vertex with the

@@ -46,7 +46,7 @@ from .._types import (
     segment_lengths,
     timed_by_length,
 )
-from ._ball_plan import LAYOUT, ball_plan_polylines, split_vertices
+from ._ball_plan import LAYOUT, ball_plan_polylines, layout_vertices, split_vertices
 from ._search import (
     equivalent_ball_candidates,
     middle_radius,
@@ -168,9 +168,8 @@ def _searched_plan(
     free = tuple(int(i) for i in free)
     # The refinement and the final lift compile in the background while the first
     # candidates are built (`compile_ahead`): their arguments' structure is known
-    # now, polylines of `n` vertices.
-    n = sum(k for _, k in layout) - len(layout) + 1
-    v = jnp.zeros((n, 2), p0.coords.dtype)
+    # now: polylines of the layout's vertices.
+    v = jnp.zeros((layout_vertices(layout), 2), p0.coords.dtype)
     refine_ready = refine_batch.prepare(
         pair, p0, pf, v[None], free, n_iter, rtol, atol, max_steps
     )
@@ -469,7 +468,7 @@ class ConvexPlanePlanner(AbstractPlanner):
                 ]
             )
 
-        n = sum(k for _, k in LAYOUT) - len(LAYOUT) + 1
+        n = layout_vertices(LAYOUT)
         return _searched_plan(
             pair, p0, pf, make, range(2, n - 1), LAYOUT, options, meter, 5, 40
         )
