@@ -107,14 +107,32 @@ def raises_structure(exception, match: str):
     )
 
 
+def _memory_maps() -> int:
+    """The process's memory mappings (Linux's /proc/self/maps), 0 where unreadable."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+# A third of Linux's default limit (vm.max_map_count = 65530): one test module added
+# at most ~7000 mappings in a plain run (test_implicit.py), so a process stays well
+# below the limit.
+_MAX_MAPS = 20000
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Drop every compiled program after each test module. One `pytest` process
-    compiles thousands of XLA programs, and each loaded CPU executable holds memory
-    mappings: near the end of the suite, XLA's compiler crashed (a segfault, and once
-    an abort) in the same late test twice, which passes alone. Clearing JAX's caches
-    per module keeps the process small; programs shared within a module stay shared.
+    """Drop every compiled program after a test module once the process holds many.
+    Each loaded CPU executable holds memory mappings: near the end of a single-process
+    suite that kept them all, XLA's compiler crashed (a segfault, and once an abort)
+    in the same late test twice, which passes alone. Clearing JAX's caches keeps the
+    process small. Below `_MAX_MAPS` mappings, programs stay shared across modules
+    (the ball-plane lift, the checks): clearing after every module, as the suite did
+    before, compiled 3719 programs in a plain run instead of 3007.
     """
     yield
-    jax.clear_caches()
-    gc.collect()
+    if _memory_maps() > _MAX_MAPS:
+        jax.clear_caches()
+        gc.collect()
