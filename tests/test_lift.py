@@ -495,8 +495,9 @@ def test_gradients_match_finite_differences():
 
 def test_forward_mode_jacobian_matches_reverse_and_finite_differences():
     """`adjoint=diffrax.ForwardMode()` makes `jax.jacfwd` work through the chart-
-    switching solver; it equals reverse mode and central differences (ball on a
-    ball, a polyline on obj2)."""
+    switching solver; it equals reverse mode (one vector-Jacobian product, along a
+    random cotangent: a whole `jax.jacrev` compiled for 20 s here, twice the VJP)
+    and central differences (ball on a ball, a polyline on obj2)."""
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
     p0 = jnp.array([0.2, -0.1, 0.1, 0.2, 0.4])
     W = jnp.asarray(np.random.default_rng(6).normal(size=(5,)))
@@ -508,13 +509,16 @@ def test_forward_mode_jacobian_matches_reverse_and_finite_differences():
 
     x0 = jnp.array([0.5, 0.6, 0.9, -0.3])
     fwd = jax.jit(jax.jacfwd(lambda x: end(x, diffrax.ForwardMode())))(x0)
-    rev = jax.jit(jax.jacrev(lambda x: end(x, None)))(x0)
+    c = jnp.asarray(np.random.default_rng(7).normal(size=(5,)))
+    vjp = jax.jit(lambda x: jax.vjp(lambda y: end(y, None), x)[1](c)[0])(x0)
     f = jax.jit(lambda x: end(x, None))
     eps = 1e-6
     fd = jnp.stack(
         [(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in jnp.eye(4)], axis=1
     )
-    np.testing.assert_allclose(np.asarray(fwd), np.asarray(rev), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(
+        np.asarray(c @ fwd), np.asarray(vjp), rtol=1e-9, atol=1e-10
+    )
     np.testing.assert_allclose(np.asarray(fwd), np.asarray(fd), rtol=1e-5, atol=1e-7)
 
 
