@@ -580,14 +580,14 @@ def stored_program(
         program, recall, arrays = route
         if recall is None:  # not stored, or cannot be: run as written
             return program(*args, **kwargs)
-        return recall([jax.numpy.asarray(a) for a in arrays])
+        return recall(arrays)
 
     def _route(args, kwargs):
         """How a call runs: None inside another trace (then `fn` as written: it
         differs from the top-level program only in compiler options, which JAX takes
         on the outermost `jit` alone), else `(program, recall, arrays)`: the
         top-level program, the stored program (None if the call is not stored) and
-        the call's array leaves. Concurrent first calls with one key (a `prepare`d
+        the call's array leaves as JAX arrays (None if not stored). Concurrent first calls with one key (a `prepare`d
         compile and the call) export or read the stored program once."""
         folder = _store_dir() if store else None
         if folder is None or jax.config.jax_disable_jit:
@@ -643,7 +643,9 @@ def stored_program(
                     del _MEMORY[mem_key]
                 raise
         recall = entry.get()
-        return program["program"], recall, arrays
+        if recall is None:
+            return program["program"], None, None
+        return program["program"], recall, [jax.numpy.asarray(a) for a in arrays]
 
     def prepare(*args, **kwargs) -> Callable[[], None]:
         """Start compiling the program for a call with arguments like these (same
@@ -674,7 +676,6 @@ def stored_program(
                 if recall is None:
                     lowered = program.lower(*args, **kwargs)
                 else:
-                    arrays = [jax.numpy.asarray(a) for a in arrays]
                     lowered = recall.program_for(arrays).lower(*arrays)
             lowered.compile()
         except Exception as e:  # the call raises its own error
