@@ -724,16 +724,29 @@ def one_shot_program(fn: Callable) -> Callable:
     return stored_program(eqx.filter_jit(fn), compiler_options=ONE_SHOT_COMPILE)
 
 
-def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
+def eager_program(
+    fn: Callable | None = None, *, arrays: tuple[str, ...] = (), nested: bool = True
+):
     """`fn` (a function or method written to be traced, as jaxroll's are) run as one
     compiled program when it is called outside any trace, as JAX's own `jnp`
     functions are: eagerly, `fn` would run operation by operation, each operation an
     XLA program compiled on its first use (a sphere's `local_geometry` is ~50 of
     them) and dispatched at every call. The same holds under an eager `jax.vmap`,
     `jax.grad` or `jax.jvp` (no `jit` around them): there the program is batched or
-    differentiated as one call. Inside a staged trace (a `jit`, jaxroll's own
-    programs, a `lax` loop's body) `fn` runs as written, inlined into the outer
-    program.
+    differentiated as one call.
+
+    Inside a staged trace (a `jit`, jaxroll's own programs, a `lax` loop's body),
+    `fn` is a nested `eqx.filter_jit` call (`nested=True`, the default): JAX traces
+    it once per argument structure and keeps the jaxpr, and its derivatives and
+    batched forms once per transformation, so the many traces of one vector field
+    inside a program (diffrax's step, its adjoint, optimistix's Jacobians, the
+    region and pose terms of a planner) and later programs of the same surfaces
+    reuse them instead of tracing the chart formulas again. XLA inlines the call, so
+    the compiled program is the same computation up to how JAX's transformations
+    split the nested call (the optimised HLO of a reverse-mode ball-ball lift grew
+    by 1.7 %, the values moved at rounding level). With `nested=False` `fn` runs
+    as written inside the outer trace: for a small closed form whose nested call
+    compiled to a slower program (`AbstractSurface.forms`).
 
     The program is `stored_program(eqx.filter_jit(fn), store=False)`: array
     arguments are traced, everything else is static. So that one program serves
@@ -747,13 +760,17 @@ def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
     Used on the surfaces' public methods (`jaxroll/_surface.py`, `_implicit.py`);
     `python bench/bench_eager.py` measures them."""
     if fn is None:
-        return functools.partial(eager_program, arrays=arrays)
+        return functools.partial(eager_program, arrays=arrays, nested=nested)
     program = stored_program(eqx.filter_jit(fn), store=False)
+    inner = eqx.filter_jit(fn) if nested else None
     signature = inspect.signature(fn)
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if _staged() or jax.config.jax_disable_jit:
+        if jax.config.jax_disable_jit:
+            return fn(*args, **kwargs)
+        staged = _staged()
+        if staged and inner is None:
             return fn(*args, **kwargs)
         try:
             bound = signature.bind(*args, **kwargs)
@@ -764,7 +781,7 @@ def eager_program(fn: Callable | None = None, *, arrays: tuple[str, ...] = ()):
                     bound.arguments[name] = k
         except (TypeError, ValueError):
             return fn(*args, **kwargs)
-        return program(*bound.args, **bound.kwargs)
+        return (inner if staged else program)(*bound.args, **bound.kwargs)
 
     return wrapper
 

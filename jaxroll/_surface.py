@@ -298,7 +298,10 @@ class AbstractSurface(eqx.Module):
             return forms_from_jet(val, jac, hess, sign)
         return _chart_switch(self, chart, self._geometry, q)
 
-    @eager_program(arrays=("q",))
+    # Not a nested call inside traces: the sphere's closed form nested under the Lie
+    # brackets' jvps compiled to a bracket frame ~10 % slower (`eager_program`);
+    # the default route's `local_geometry` is nested anyway.
+    @eager_program(arrays=("q",), nested=False)
     def forms(self, q: Coords, chart: ChartIndex = 0) -> Forms:
         """The `jr.Forms` (metric, curvature, torsion; docs/math.md section 1) at `q`
         in `chart`: the fields of `local_geometry` that the rolling equations read,

@@ -323,8 +323,24 @@ def test_eager_vmap_and_grad_of_surface_methods():
     fd = [(f(qs[0] + eps * e) - f(qs[0] - eps * e)) / (2 * eps) for e in jnp.eye(2)]
     tol = 1e-7 if f64 else 1e-3
     np.testing.assert_allclose(g, np.asarray(fd), rtol=tol, atol=tol)
-    # inside a jit: the chart's operations, no nested program
+    # inside a jit: one nested program, traced once for two outer programs and
+    # for a second point; its value is the method's as written (`forms`, declared
+    # `nested=False`, runs inline)
+    t2 = _CountedTorus(2.4, 0.5)  # a new class instance, the same structure
+    n = _CountedTorus.calls
     jaxpr = str(jax.make_jaxpr(lambda q: t.frame(q, 0).frame)(qs[0]))
-    assert "cos" in jaxpr and not {"frame", "embed"} & set(
-        re.findall(r"name=(\w+)", jaxpr)
-    )
+    assert "frame" in re.findall(r"name=(\w+)", jaxpr)
+    traced = _CountedTorus.calls
+    assert traced > n
+    got = jax.jit(lambda q: (t.frame(q, 0).frame, t2.frame(q + 0.1, 0).frame))(qs[1])
+    assert _CountedTorus.calls == traced
+    written = jax.jit(
+        lambda q: (
+            jr.Torus.frame.__wrapped__(t, q, 0).frame,
+            jr.Torus.frame.__wrapped__(t2, q + 0.1, 0).frame,
+        )
+    )(qs[1])
+    for a, b in zip(got, written, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=_ULPS, atol=_ULPS)
+    jaxpr = str(jax.make_jaxpr(lambda q: t.forms(q, 0).metric)(qs[0]))
+    assert "forms" not in re.findall(r"name=(\w+)", jaxpr)

@@ -414,6 +414,15 @@ class _HookedBall(AbstractSurface):
         )
 
 
+def _hooks_fresh():
+    """Forget the recorded hook calls and JAX's traces. Inside a program the
+    surfaces' methods are nested programs traced once per structure
+    (`jaxroll._stored.eager_program`), so a hook that an earlier program traced would
+    not be traced, and recorded, again."""
+    HOOK_CALLS.clear()
+    jax.clear_caches()
+
+
 def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     """A user surface's hooks are what lifts and brackets read: the hooks run, and
     the numbers equal those of `jr.Sphere` on the same pair (and the lift has no
@@ -424,7 +433,7 @@ def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     p0 = jnp.array([0.2, 0.1, 0.0, 0.0, 0.3])
     curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
 
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     traj = jr.lift(mine, p0, curve, n_save=201, route="chart")
     assert "geometry" in HOOK_CALLS and "frame" in HOOK_CALLS
     traj_ref = jr.lift(ref, p0, curve, n_save=201, route="chart")
@@ -433,12 +442,12 @@ def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
     # The ball declares `sphere_radius`, so the default route is the rotation one,
     # which reads the user's frames (charts and psi) and gives the same poses.
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     traj_rot = jr.lift(mine, p0, curve, n_save=201)
     assert "frame" in HOOK_CALLS
     np.testing.assert_allclose(traj_rot.poses, traj_ref.poses, atol=1e-9)
 
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     gv = jr.growth_vector(mine, p0)
     assert "geometry" in HOOK_CALLS
     gv_ref = jr.growth_vector(ref, p0)
@@ -464,13 +473,13 @@ def test_user_forms_hook_is_what_the_rolling_equations_read():
     mine = jr.ContactPair(ball, jr.Plane())
     ref = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
     p0 = jnp.array([0.2, 0.1, 0.0, 0.0, 0.3])
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     fields = mine.rolling_fields(p0)
     assert "forms" in HOOK_CALLS
     np.testing.assert_allclose(fields, ref.rolling_fields(p0), rtol=1e-13, atol=1e-13)
     omega = jnp.array([0.3, -0.2, 0.1])
     for method, args in (("velocity", (omega,)), ("relative_curvature", ())):
-        HOOK_CALLS.clear()
+        _hooks_fresh()
         value = getattr(mine, method)(p0, *args)
         assert "forms" in HOOK_CALLS, method
         np.testing.assert_allclose(
@@ -479,14 +488,14 @@ def test_user_forms_hook_is_what_the_rolling_equations_read():
     # the chart lift's right-hand side: traced only (its numbers are those of the
     # forms above; lifts of a hooked ball are checked by the test above)
     curve = jr.curves.Polyline(jnp.array([[0.0, 0.0], [0.6, 0.1], [0.5, 0.7]]))
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     jax.make_jaxpr(
         lambda p: jr.lift(mine, p, curve, n_save=2, route="chart").final_state
     )(p0)
     assert "forms" in HOOK_CALLS
     # without the hook: the forms of the user's `_geometry`
     plain = _HookedBall(jnp.asarray(1.0))
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     f = plain.forms(p0[:2], 1)
     assert "geometry" in HOOK_CALLS and "forms" not in HOOK_CALLS
     g = plain.local_geometry(p0[:2], 1)
@@ -506,7 +515,7 @@ def test_user_geometry_hooks_are_used_by_planning():
     pair = jr.ContactPair(ball, jr.Plane())
     p0 = jnp.zeros(5)
     pf = jnp.array([0.5, 1.0, 2.0, -1.0, 0.3])
-    HOOK_CALLS.clear()
+    _hooks_fresh()
     plan = jr.plan(pair, p0, pf)
     assert "frame" in HOOK_CALLS
     assert plan.status == "converged"
