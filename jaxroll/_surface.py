@@ -299,8 +299,9 @@ class AbstractSurface(eqx.Module):
         return _chart_switch(self, chart, self._geometry, q)
 
     # Not a nested call inside traces: the sphere's closed form nested under the Lie
-    # brackets' jvps compiled to a bracket frame ~10 % slower (`eager_program`);
-    # the default route's `local_geometry` is nested anyway.
+    # brackets' jvps compiled to a bracket frame that ran 6-20 % slower (fastest of
+    # 30 runs, 3 alternating rounds; `eager_program`). The default route's
+    # `local_geometry` is nested anyway.
     @eager_program(arrays=("q",), nested=False)
     def forms(self, q: Coords, chart: ChartIndex = 0) -> Forms:
         """The `jr.Forms` (metric, curvature, torsion; docs/math.md section 1) at `q`
