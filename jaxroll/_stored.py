@@ -587,8 +587,9 @@ def stored_program(
         differs from the top-level program only in compiler options, which JAX takes
         on the outermost `jit` alone), else `(program, recall, arrays)`: the
         top-level program, the stored program (None if the call is not stored) and
-        the call's array leaves as JAX arrays (None if not stored). Concurrent first calls with one key (a `prepare`d
-        compile and the call) export or read the stored program once."""
+        the call's array leaves as JAX arrays (None if not stored). Concurrent first
+        calls with one key (a `prepare`d compile and the call) export or read the
+        stored program once."""
         folder = _store_dir() if store else None
         if folder is None or jax.config.jax_disable_jit:
             if _inside_trace(jax.tree.leaves((args, kwargs))):
@@ -744,7 +745,7 @@ def eager_program(
     reuse them instead of tracing the chart formulas again. XLA inlines the call, so
     the compiled program is the same computation up to how JAX's transformations
     split the nested call (the optimised HLO of a reverse-mode ball-ball lift grew
-    by 1.7 %, the values moved at rounding level). With `nested=False` `fn` runs
+    by 1.3 %, the values moved at rounding level). With `nested=False` `fn` runs
     as written inside the outer trace: for a small closed form whose nested call
     compiled to a slower program (`AbstractSurface.forms`).
 
@@ -761,16 +762,14 @@ def eager_program(
     `python bench/bench_eager.py` measures them."""
     if fn is None:
         return functools.partial(eager_program, arrays=arrays, nested=nested)
+    # Inside a trace `stored_program` calls its `eqx.filter_jit` as it is: the nested
+    # call, with one trace cache for the eager transforms and the staged traces.
     program = stored_program(eqx.filter_jit(fn), store=False)
-    inner = eqx.filter_jit(fn) if nested else None
     signature = inspect.signature(fn)
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if jax.config.jax_disable_jit:
-            return fn(*args, **kwargs)
-        staged = _staged()
-        if staged and inner is None:
+        if jax.config.jax_disable_jit or (not nested and _staged()):
             return fn(*args, **kwargs)
         try:
             bound = signature.bind(*args, **kwargs)
@@ -781,7 +780,7 @@ def eager_program(
                     bound.arguments[name] = k
         except (TypeError, ValueError):
             return fn(*args, **kwargs)
-        return (inner if staged else program)(*bound.args, **bound.kwargs)
+        return program(*bound.args, **bound.kwargs)
 
     return wrapper
 

@@ -497,8 +497,8 @@ def test_forward_mode_jacobian_matches_reverse_and_finite_differences():
     """`adjoint=diffrax.ForwardMode()` makes `jax.jacfwd` work through the chart-
     switching solver; it equals reverse mode (one vector-Jacobian product, along a
     random cotangent: a whole `jax.jacrev` traced and compiled in 18-26 s here,
-    the VJP in 12 s)
-    and central differences (ball on a ball, a polyline on obj2)."""
+    the VJP in 12 s) and central differences (ball on a ball, a polyline on
+    obj2)."""
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0))
     p0 = jnp.array([0.2, -0.1, 0.1, 0.2, 0.4])
     W = jnp.asarray(np.random.default_rng(6).normal(size=(5,)))

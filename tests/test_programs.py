@@ -153,6 +153,9 @@ def test_ellipsoid_plan_second_axes_no_retrace(monkeypatch):
     )
     pf = jnp.asarray([0.3, -1.0, 1.0, -0.5, -1.2])
     monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    # From empty caches: an ellipsoid plan that ran earlier in this process (another
+    # test file in the same xdist worker) would leave nothing to trace.
+    jax.clear_caches()
     with traces() as t:
         res = jr.plan(jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane()), p0, pf)
     assert res.status == "converged"
@@ -200,6 +203,7 @@ def test_search_rounds_of_any_size_share_one_program(monkeypatch):
     # The refinement compiled ahead, as the planners do (`prepare` from a polyline
     # of the candidates' shape, zeros): its one trace is the compile thread's.
     monkeypatch.setenv("JAXROLL_COMPILE_AHEAD", "1")
+    jax.clear_caches()  # from empty caches, whatever ran before in this process
     with traces() as t:
         ready = real.prepare(
             pair, p0, pf, jnp.zeros((1, 5, 2)), (1, 2, 3), 2, 1e-9, 1e-9, 256
