@@ -180,8 +180,11 @@ class ContactPair(eqx.Module):
     def config(self, p) -> Config:
         p = as_config(p, self.dim)
         if _is_concrete(p.charts) and not self.is_disk:
+            # NumPy's indexing: a concrete JAX array closed over by a `jit` (a
+            # plan's `pf`) would be indexed by a staged operation, a tracer.
+            charts = np.asarray(p.charts)
             for i, obj in enumerate((self.obj1, self.obj2)):
-                c = int(p.charts[i])
+                c = int(charts[i])
                 if not 0 <= c < obj.num_charts:
                     raise ValueError(
                         f"Config: chart{i + 1} = {c}, but obj{i + 1} "

@@ -528,6 +528,26 @@ def test_plain_array_means_charts_00():
     assert int(cfg.chart1) == 1 and int(cfg.chart2) == 0
 
 
+def test_config_with_jax_charts_closed_over_by_jit():
+    # A Config whose charts are a concrete JAX array (as a program's output is: a
+    # plan's `pf`, a trajectory's `final`) closed over by the user's `jit`: the
+    # charts are checked on the host, not indexed by a staged operation (which
+    # raised ConcretizationTypeError), and an out-of-range chart is still refused.
+    pair = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Sphere(2.0))
+    p = jnp.array([0.2, -0.3, 0.1, 0.4, 0.6])
+    q = jr.Config(p, (1, 0))
+    q = eqx.tree_at(lambda c: c.charts, q, jnp.asarray([1, 0], jnp.int32))
+    assert isinstance(q.charts, jax.Array)
+    eager = pair.pose(q)
+    close(jax.jit(lambda s: s * pair.pose(q))(1.0), eager)
+    close(
+        jax.jit(lambda s: s * pair.contact_frames(q)[1])(1.0), pair.contact_frames(q)[1]
+    )
+    bad = eqx.tree_at(lambda c: c.charts, q, jnp.asarray([0, 5], jnp.int32))
+    with pytest.raises(ValueError, match="chart2 = 5"):
+        jax.jit(lambda s: s * pair.pose(bad))(1.0)
+
+
 # ------------------------------------------------------------------ config_from_pose
 
 
