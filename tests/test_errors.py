@@ -755,6 +755,21 @@ def test_pose_check_needs_a_finite_trajectory():
             "`steps` must be a positive int, got 0",
         ),
         (
+            lambda: jr.design_loop(BALL_PLANE, P, holonomy=0.1, learning_rate=0.0),
+            ValueError,
+            "`learning_rate` must be a finite real number > 0, got 0.0",
+        ),
+        (
+            lambda: jr.design_loop(BALL_PLANE, P, holonomy=0.1, tol=float("nan")),
+            ValueError,
+            "`tol` must be a finite real number > 0, got nan",
+        ),
+        (
+            lambda: jr.design_loop(BALL_PLANE, P, holonomy=0.1, length_weight=-1.0),
+            ValueError,
+            "`length_weight` must be a finite real number >= 0, got -1.0",
+        ),
+        (
             lambda: jr.design_loop(BALL_PLANE, P, holonomy=0.1, restarts=0),
             ValueError,
             "`restarts` must be a positive int, got 0",

@@ -355,6 +355,20 @@ def test_design_loop_holonomy():
     end = jr._lift.rechart(BALL, tr.final, (0, 0))
     assert np.allclose(np.asarray(end.coords[:4]), 0.0, atol=1e-7)
     assert abs(float(jr._misc.wrap_angle(end.psi - 0.8))) < 1e-7
+    # Another schedule, tolerance and length weight: the same programs (they are
+    # traced arrays, not static options), nothing traced again.
+    from test_programs import traces
+
+    with traces() as t:
+        d2 = jr.design_loop(
+            BALL, jnp.zeros(5), holonomy=0.8, steps=5, restarts=4,
+            learning_rate=0.05, tol=10.0, length_weight=0.0,
+        )  # fmt: skip
+    names = ("_design_step", "_penalties", "_polish", "_design_result")
+    assert not [n for n in t if n in names], t
+    assert d2.losses.shape == (5,) and d.losses.shape == (40,)
+    # tol = 10 accepts any finite error; the error is the design's own
+    assert d2.result == jr.RESULTS.successful and 0 < float(d2.error) < 10.0
 
 
 @pytest.mark.slow

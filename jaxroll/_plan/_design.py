@@ -56,9 +56,10 @@ class LoopDesign(eqx.Module):
 
 
 class _DesignProblem(eqx.Module):
-    """One `design_loop` problem: the pair, start and goal (traced arrays) and the
-    options that shape the program (static), so that the module-level programs
-    below compile once per pair structure and options, not once per call."""
+    """One `design_loop` problem: the pair, start, goal and length weight (traced
+    arrays) and the options that shape the program (static), so that the
+    module-level programs below compile once per pair structure and options, not
+    once per call."""
 
     pair: ContactPair
     p0: Config
@@ -67,7 +68,7 @@ class _DesignProblem(eqx.Module):
     harmonics: int = eqx.field(static=True)
     rtol: float | None = eqx.field(static=True)
     atol: float | None = eqx.field(static=True)
-    length_weight: float = eqx.field(static=True)
+    length_weight: Array
 
     def unpack(self, theta) -> FourierLoop:
         h = self.harmonics
@@ -116,15 +117,24 @@ class _DesignProblem(eqx.Module):
         return jnp.where(tr.result == RESULTS.successful, r, 1e3)
 
 
-def _optimizer(learning_rate: float, steps: int):
-    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05)
-    return optax.adam(schedule)
+# optax's cosine decay over a unit horizon, evaluated at `count / steps`: the same
+# schedule as `optax.cosine_decay_schedule(learning_rate, steps, alpha)` with the
+# learning rate and the horizon as traced arrays (optax checks `decay_steps > 0` in
+# Python), so that one program serves every schedule.
+_UNIT_COSINE = optax.cosine_decay_schedule(1.0, 1.0, alpha=0.05)
+
+
+def _optimizer(learning_rate: Array, steps: Array):
+    """optax Adam with the cosine-decayed learning rate (`learning_rate` scalar,
+    `steps` the decay horizon, both arrays)."""
+    return optax.adam(lambda count: learning_rate * _UNIT_COSINE(count / steps))
 
 
 @stored_program(store=False)
 @eqx.filter_jit
-def _design_step(problem, thetas, states, learning_rate: float, steps: int):
-    """One Adam step of every restart (vmap); the schedule's scalars are static."""
+def _design_step(problem, thetas, states, learning_rate: Array, steps: Array):
+    """One Adam step of every restart (vmap); the schedule's scalars are arrays, so
+    a new learning rate or step count compiles nothing new."""
     opt = _optimizer(learning_rate, steps)
     grad_fn = jax.value_and_grad(problem.terms, has_aux=True)
     (losses, _), grads = jax.vmap(grad_fn)(thetas)
@@ -155,7 +165,10 @@ def _polish(problem, theta):
 
 @stored_program(store=False)
 @eqx.filter_jit
-def _design_result(problem, theta, history, tol: float) -> "LoopDesign":
+def _design_result(problem, theta, tol: Array) -> "LoopDesign":
+    """The designed loop's `LoopDesign`, its `losses` empty (filled in by
+    `design_loop`: their length is the step count, which the program does not
+    depend on)."""
     pair, p0 = problem.pair, problem.p0
     tr = problem.run(theta, n_save=201)
     end = tr.final
@@ -175,7 +188,7 @@ def _design_result(problem, theta, history, tol: float) -> "LoopDesign":
         closure=closure,
         error=error,
         length=tr.rolled_length,
-        losses=history,
+        losses=jnp.zeros((0,), theta.dtype),
         result=result,
     )
 
@@ -210,6 +223,9 @@ def design_loop(
     - `restarts`: random initial loops optimised in parallel (vmap).
     - `steps`, `learning_rate`: optax Adam schedule (cosine decay).
     - `length_weight`: weight of the squared length in the loss (shorter loops).
+      `steps`, `learning_rate`, `length_weight` and `tol` enter the compiled
+      programs as arrays: designing again with other values compiles nothing new
+      (`harmonics`, `restarts`, `rtol` and `atol` shape the programs).
     - `scale`: size of the random initial coefficients (plane units).
     - `tol`: accepted final error; `seed`: the restarts' seed.
     - `progress_meter`: a diffrax progress meter stepped once per optimisation step
@@ -233,6 +249,12 @@ def design_loop(
             raise ValueError(
                 f"design_loop: `{name}` must be a positive int, got {value!r}."
             )
+    for name, value, low in (
+        ("learning_rate", learning_rate, "> 0"),
+        ("tol", tol, "> 0"),
+        ("length_weight", length_weight, ">= 0"),
+    ):
+        _check_scalar(name, value, low)
     p0 = as_config(p0, pair.dim)
     # Checked here: NaN would otherwise only show as no convergence after all steps.
     if not isinstance(p0.coords, jax.core.Tracer) and not bool(
@@ -272,27 +294,47 @@ def design_loop(
         int(harmonics),
         None if rtol is None else float(rtol),
         None if atol is None else float(atol),
-        float(length_weight),
+        jnp.asarray(length_weight, dtype),
     )
 
     key = jax.random.PRNGKey(seed)
     thetas = scale * jax.random.normal(key, (restarts, 4 * harmonics), dtype)
-    states = jax.vmap(_optimizer(float(learning_rate), steps).init)(thetas)
+    lr = jnp.asarray(learning_rate, dtype)
+    horizon = jnp.asarray(steps, dtype)
+    states = jax.vmap(_optimizer(lr, horizon).init)(thetas)
     history = []
     if progress and progress_meter is None:
         progress_meter = default_meter()
     with Progress(as_meter(progress_meter, "design_loop"), steps) as bar:
         for _ in range(steps):
-            thetas, states, losses = _design_step(
-                problem, thetas, states, float(learning_rate), steps
-            )
+            thetas, states, losses = _design_step(problem, thetas, states, lr, horizon)
             history.append(np.asarray(losses))
             bar.update(1)
     history = np.stack(history)
     final_losses = np.asarray(_penalties(problem, thetas))
     best = int(np.argmin(np.where(np.isfinite(final_losses), final_losses, np.inf)))
     theta = _polish(problem, thetas[best])
-    return _design_result(problem, theta, jnp.asarray(history[:, best]), float(tol))
+    design = _design_result(problem, theta, jnp.asarray(tol, dtype))
+    losses = jnp.asarray(history[:, best])
+    return eqx.tree_at(lambda d: d.losses, design, losses)
+
+
+def _check_scalar(name: str, value: Any, low: str) -> None:
+    """Trace-time check of a real scalar option of `design_loop` (skipped for a
+    traced value): finite and `> 0` or `>= 0` (`low`)."""
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value)
+    ok = arr.shape == () and (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    )
+    if ok:
+        x = float(arr)
+        ok = np.isfinite(x) and (x > 0 if low == "> 0" else x >= 0)
+    if not ok:
+        raise ValueError(
+            f"design_loop: `{name}` must be a finite real number {low}, got {value!r}."
+        )
 
 
 def _holonomy_of(pair: ContactPair, p0: Config, end: Config) -> Array:
