@@ -117,6 +117,23 @@ def test_shortened_reaches_target_and_is_shorter(plans, shortened):
         assert float(chk.max_slip) < 2e-4 and float(chk.max_spin) < 2e-4
 
 
+def test_another_schedule_compiles_nothing_new(plans):
+    # The Adam steps and learning rate are arrays of the program: another schedule
+    # traces nothing new, and still reaches each target on a path no longer than
+    # the plan's.
+    from test_programs import traces
+
+    jr.shorten(BALL, plans, steps=40)  # compiled here if this test runs alone
+    with traces() as t:
+        other = jr.shorten(BALL, plans, steps=300, learning_rate=0.03)
+    assert t == [], t  # (under the batch's vmap a retrace is named "_fn")
+    for i in range(len(P0S)):
+        old, new = _element(plans, i), _element(other, i)
+        assert str(jr.result_name(new.result)) == "successful"
+        err = float(jr.config_error(BALL, new.trajectory.final, new.pf))
+        assert err <= PLAN_TOL and float(new.length) <= float(old.length)
+
+
 @F64
 def test_objective_length_matches_shorten(shortened):
     """`jr.plan(..., objective="length")` is `jr.shorten` of the planner's plan."""
@@ -128,9 +145,12 @@ def test_objective_length_matches_shorten(shortened):
     np.testing.assert_allclose(float(p.length), float(ref.length), rtol=1e-3)
 
 
-def test_errors():
+def test_errors(plans):
     with pytest.raises(TypeError, match="jr.Plan"):
         jr.shorten(BALL, jnp.zeros(5))
+    for lr in (float("nan"), 0.0):
+        with pytest.raises(ValueError, match="`learning_rate` must be a finite"):
+            jr.shorten(BALL, plans, learning_rate=lr)
     with pytest.raises(ValueError, match="objective"):
         jr.plan(BALL, P0S[0], PFS[0], objective="time")
     with pytest.raises(TypeError, match="region1"):

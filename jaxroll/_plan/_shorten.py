@@ -176,18 +176,23 @@ def _optimise(problem: _Problem, v0, steps, lr, mu0, mu1, delta, lm_steps):
             pen = pen + jnp.sum(problem.region_terms(v, samples, delta) ** 2)
         return _length(pair, p0, v) + mu * pen
 
-    schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.02)
-    opt = optax.adam(schedule)
-    mus = jnp.geomspace(mu0, mu1, steps).astype(v0.dtype)
+    # `steps` and `lr` are traced: optax's cosine decay over a unit horizon at
+    # count / steps, and the weights of `jnp.geomspace(mu0, mu1, steps)` one per
+    # step of a `fori_loop`, so that one program serves every schedule.
+    unit = optax.cosine_decay_schedule(1.0, 1.0, alpha=0.02)
+    horizon = steps.astype(v0.dtype)
+    opt = optax.adam(lambda count: lr * unit(count / horizon))
+    log_ratio = jnp.log(jnp.asarray(mu1 / mu0, v0.dtype))
 
-    def step(carry, mu):
+    def step(i, carry):
         x, state = carry
+        mu = mu0 * jnp.exp(log_ratio * i / jnp.maximum(horizon - 1, 1))
         g = jax.grad(loss)(x, mu)
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         upd, state = opt.update(g, state, x)
-        return (optax.apply_updates(x, upd), state), None
+        return optax.apply_updates(x, upd), state
 
-    (x, _), _ = jax.lax.scan(step, (x0, opt.init(x0)), mus)
+    x, _ = jax.lax.fori_loop(0, steps, step, (x0, opt.init(x0)))
 
     def residual(x, args):
         v = verts(x)
@@ -249,8 +254,12 @@ def _select(flag, a, b):
 
 @stored_program
 @eqx.filter_jit
-def _shorten_one(pair, plan, region1, region2, settings):
-    (steps, lr, mu0, mu1, delta, lm_steps, shorten_length, options) = settings
+def _shorten_one(pair, plan, region1, region2, settings, steps, lr):
+    """`(new, kept, take)` for one plan: the optimised plan, the input (its result
+    `region_unreachable` where it leaves a region that the new one cannot keep)
+    and whether the new one is taken. `steps` (int32) and `lr` are arrays, so
+    another schedule compiles nothing new."""
+    (mu0, mu1, delta, lm_steps, shorten_length, options) = settings
     rtol, atol, tol, n_save, max_steps = options
     p0, pf = plan.p0, plan.pf
     v0 = plan_vertices(plan)
@@ -299,6 +308,11 @@ def _settings(plan, steps, learning_rate, tol, rtol, atol, n_save, max_steps, ba
     if not (isinstance(steps, (int, np.integer)) and steps >= 1):
         raise ValueError(f"shorten: `steps` must be an int >= 1, got {steps!r}.")
     lr = 0.05 if learning_rate is None else float(learning_rate)
+    if not (np.isfinite(lr) and lr > 0):
+        raise ValueError(
+            f"shorten: `learning_rate` must be a finite number > 0, got "
+            f"{learning_rate!r}."
+        )
     return int(steps), lr, options
 
 
@@ -329,7 +343,8 @@ def shorten(
       obj2 that every contact point of the path must stay in (None: no limit).
     - `steps`: Adam steps (default 1500 for a ball on the plane, whose rolls are in
       closed form, 150 through the lift for other pairs); `learning_rate`: Adam's
-      initial step, relative to the mean segment length (default 0.05).
+      initial step, relative to the mean segment length (default 0.05). Both are
+      arrays of the compiled program: another schedule compiles nothing new.
     - `tol`, `rtol`, `atol`, `n_save`, `max_steps`: as for `jr.plan` (the end is
       re-converged to `tol`, default 1e-9 in float64; `n_save` defaults to the
       input's number of samples).
@@ -386,13 +401,17 @@ def _post(
         plan, steps, learning_rate, tol, rtol, atol, n_save, max_steps,
         _is_ball_plane(pair),
     )  # fmt: skip
-    settings = (steps, lr, 1.0, 1e5, 0.01, 60, bool(shorten_length), options)
+    settings = (1.0, 1e5, 0.01, 60, bool(shorten_length), options)
+    steps = jnp.asarray(steps, jnp.int32)
+    lr = jnp.asarray(lr, plan.trajectory.states.dtype)
     if batched:
         new, kept, take = eqx.filter_vmap(
-            lambda p: _shorten_one(pair, p, region1, region2, settings)
+            lambda p: _shorten_one(pair, p, region1, region2, settings, steps, lr)
         )(plan)
     else:
-        new, kept, take = _shorten_one(pair, plan, region1, region2, settings)
+        new, kept, take = _shorten_one(
+            pair, plan, region1, region2, settings, steps, lr
+        )
     take_np = np.asarray(take)
     if not batched:
         out = new if bool(take_np) else kept
