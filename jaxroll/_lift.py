@@ -350,18 +350,23 @@ def _state_norm(y) -> Array:
 # ------------------------------------------------------------------------ lift
 
 
-def _check_options(rtol, atol, curve_tol, chart_margin, max_steps) -> None:
-    """Trace-time checks of the numeric options given as Python numbers."""
+def _check_options(
+    rtol, atol, curve_tol, chart_margin, max_steps, prefix: str = "lift"
+) -> None:
+    """Trace-time checks of the numeric options given as Python numbers (None and
+    traced values are skipped)."""
     for name, value in (
         ("rtol", rtol),
         ("atol", atol),
         ("curve_tol", curve_tol),
         ("chart_margin", chart_margin),
     ):
-        if isinstance(value, jax.core.Tracer) or np.ndim(value) != 0:
+        if value is None or isinstance(value, jax.core.Tracer) or np.ndim(value) != 0:
             continue
         if not (np.isfinite(float(value)) and float(value) >= 0):
-            raise ValueError(f"lift: `{name}` must be finite and >= 0, got {value!r}.")
+            raise ValueError(
+                f"{prefix}: `{name}` must be finite and >= 0, got {value!r}."
+            )
     if max_steps is not None and not (
         isinstance(max_steps, (int, np.integer))
         and not isinstance(max_steps, bool)
@@ -374,6 +379,10 @@ def _check_options(rtol, atol, curve_tol, chart_margin, max_steps) -> None:
 
 def _default_tols(dtype) -> tuple[float, float]:
     return (1e-9, 1e-9) if dtype == jnp.float64 else (1e-5, 1e-5)
+
+
+def _default_curve_tol(dtype) -> float:
+    return 1e-8 if dtype == jnp.float64 else 1e-4
 
 
 def _all_finite(tree) -> Array:
@@ -520,7 +529,7 @@ def lift(
     rtol = rtol_d if rtol is None else rtol
     atol = atol_d if atol is None else atol
     if curve_tol is None:
-        curve_tol = 1e-8 if dtype == jnp.float64 else 1e-4
+        curve_tol = _default_curve_tol(dtype)
     _check_options(rtol, atol, curve_tol, chart_margin, max_steps)
     progress_meter = as_meter(progress_meter, "lift")
 
@@ -1015,7 +1024,33 @@ def lift_many(
     if ts is None:
         ts = np.linspace(0.0, 1.0, int(n_save))
     if not isinstance(ts, jax.core.Tracer):
-        ts = tuple(float(x) for x in np.asarray(ts, dtype=np.float64).reshape(-1))
+        ts = np.asarray(ts, dtype=np.float64).reshape(-1)
+        if ts.shape[0] < 1 or not (
+            np.all((ts >= 0) & (ts <= 1)) and np.all(np.diff(ts) >= 0)
+        ):
+            raise ValueError(
+                "lift_many: `ts` must be non-empty, increasing and lie in [0, 1] (no "
+                f"NaN), got {ts.tolist()}."
+            )
+        if np.all((ts == 0.0) | (ts == 1.0)):
+            # Save times at the ends only: static, so that each `lift` of the batch
+            # sees them and interpolates nothing.
+            ts = tuple(float(x) for x in ts)
+        else:  # an array of the program: other times of the same count retrace nothing
+            ts = ts.astype(coords.dtype)
+    # The numeric tolerances as arrays of the program, as `jr.lift` passes them
+    # (checked here: inside the program `lift` sees them traced).
+    _check_options(
+        options.get("rtol"), options.get("atol"), options.get("curve_tol"),
+        options.get("chart_margin"), None, "lift_many",
+    )  # fmt: skip
+    rtol_d, atol_d = _default_tols(coords.dtype)
+    defaults = dict(
+        rtol=rtol_d, atol=atol_d, curve_tol=_default_curve_tol(coords.dtype)
+    )
+    for name, default in defaults.items():  # defaults filled in: one structure
+        value = default if options.get(name) is None else options[name]
+        options[name] = _as_option(value, coords.dtype)
 
     devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)

@@ -622,6 +622,16 @@ def test_pose_check_needs_a_finite_trajectory():
         ),
         (lambda: jr.lift_many(BALL_PLANE, P, []), ValueError, "empty list of curves"),
         (
+            lambda: jr.lift_many(BALL_PLANE, P, [LINE, LINE], ts=[0.0, 0.6, 0.5]),
+            ValueError,
+            r"lift_many: `ts` must be non-empty, increasing",
+        ),
+        (
+            lambda: jr.lift_many(BALL_PLANE, P, [LINE, LINE], rtol=float("nan")),
+            ValueError,
+            r"lift_many: `rtol` must be finite and >= 0, got nan",
+        ),
+        (
             lambda: curves.Polyline(jnp.zeros((3, 3))),
             ValueError,
             r"shape \(n, 2\) with n >= 2 .* got shape \(3, 3\)",

@@ -114,6 +114,34 @@ def test_growth_vector_checks_after_the_program(ball_plane_gv):
     assert err.value.name == "nonfinite_input"
 
 
+def test_lift_many_one_program_per_save_structure():
+    # Other tolerances (given or defaulted), other save times of the same count and
+    # other curves: nothing traced again. The results equal `vmap(jr.lift)`'s.
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    base = jnp.array([[0.0, 0.0], [0.5, 0.2], [0.8, -0.3]])
+    batch = jax.vmap(jr.curves.Polyline)(
+        base[None] * jnp.array([0.9, 1.0, 1.1])[:, None, None]
+    )
+    jr.lift_many(pair, jnp.zeros(5), batch, rtol=1e-7, atol=1e-7)
+    jr.lift_many(pair, jnp.zeros(5), batch, ts=np.linspace(0.0, 1.0, 4))
+    ts = np.array([0.0, 0.1, 0.7, 1.0])
+    half = jax.vmap(jr.curves.Polyline)(batch.vertices * 0.5)
+    with traces() as t:
+        ends = jr.lift_many(pair, jnp.zeros(5), half, curve_tol=1e-7)
+        rows = jr.lift_many(pair, jnp.zeros(5), batch, ts=ts, rtol=1e-8, atol=1e-10)
+    assert t == [], t
+    assert ends.states.shape == (3, 2, 5) and rows.states.shape == (3, 4, 5)
+    one = jax.vmap(
+        lambda c: jr.lift(pair, jnp.zeros(5), c, ts=ts, rtol=1e-8, atol=1e-10).states
+    )(batch)
+    np.testing.assert_allclose(
+        np.asarray(rows.states), np.asarray(one), rtol=0, atol=1e-14
+    )
+    np.testing.assert_allclose(
+        np.asarray(rows.ts), np.broadcast_to(ts, (3, 4)), atol=1e-15
+    )
+
+
 def test_controllability_one_program():
     rep = jr.controllability(jr.ContactPair(jr.Sphere(1.0), jr.Sphere(2.0)))
     assert rep.verdict == "controllable" and rep.generic_growth == (2, 3, 5)
