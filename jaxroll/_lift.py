@@ -36,6 +36,7 @@ from ._custom_types import (
     BatchConfigCoords,
     ChartIndex,
     ConfigCoords,
+    ScalarLike,
 )
 from ._geometry import singular_tolerance
 from ._misc import as_float, inv2, j2, mm, q_psi, rot_psi, safe_norm
@@ -399,8 +400,8 @@ def lift(
     on: Literal["obj1", "obj2"] = "obj2",
     *,
     solver: diffrax.AbstractSolver | None = None,
-    rtol: float | None = None,
-    atol: float | None = None,
+    rtol: float | ScalarLike | None = None,
+    atol: float | ScalarLike | None = None,
     dt0: float | None = None,
     stepsize_controller: diffrax.AbstractStepSizeController | None = None,
     max_steps: int = 4096,
@@ -408,7 +409,7 @@ def lift(
     n_save: int = 101,
     chart_margin: float = 0.5,
     adjoint: diffrax.AbstractAdjoint | None = None,
-    curve_tol: float | None = None,
+    curve_tol: float | ScalarLike | None = None,
     progress_meter: diffrax.AbstractProgressMeter | None = None,
     throw: bool = True,
     route: Literal["auto", "chart", "rotation"] = "auto",
@@ -436,7 +437,8 @@ def lift(
     - `solver`: any diffrax ODE solver (default `diffrax.Dopri8()` in float64, the
       most efficient at tight tolerances, `diffrax.Tsit5()` in float32).
     - `rtol`, `atol`: tolerances of the default `diffrax.PIDController` (default 1e-9
-      in float64, 1e-5 in float32).
+      in float64, 1e-5 in float32); numbers or scalar arrays, values of the compiled
+      program (a new value retraces nothing).
     - `dt0`: initial step (default 1/64 for adaptive controllers, which adapt it at
       once); required for fixed steps.
     - `stepsize_controller`: overrides the default PID controller (e.g.
