@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import raises_structure
+from conftest import FLOAT64, raises_structure
 
 import jaxroll as jr
 from jaxroll import _lift
@@ -24,6 +24,9 @@ from jaxroll import _lift
 BALL_PLANE = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 ELLIPSOID_PLANE = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
 SQUARE = np.array([[0.0, 0.0], [0.4, 0.0], [0.4, 0.4], [0.0, 0.4]])
+# The same computation compiled as another program (the user's own `jit`, a round
+# trip through a pose): equal to rounding, a few float32 ulps of the values.
+SAME = dict(rtol=0, atol=1e-12) if FLOAT64 else dict(rtol=2e-5, atol=1e-6)
 
 
 def _hlo(f, *args) -> str:
@@ -135,14 +138,15 @@ def test_new_values_do_not_retrace(warm_lift):
     assert traj.result == jr.RESULTS.successful
     # ...and it computed the new problem: the pose check holds to the tolerance.
     check = jr.pose_check(pair, traj, corners=curve.jump_ts)
-    assert float(check.max_slip) < 1e-5 and float(check.max_spin) < 1e-5
+    bound = 1e-5 if FLOAT64 else 1e-4  # float32: the poses' finite differences
+    assert float(check.max_slip) < bound and float(check.max_spin) < bound
 
 
 def test_user_jit_and_vmap_of_lift(warm_lift):
     p0, traj = warm_lift
     curve = jr.curves.Polyline(jnp.asarray(SQUARE))
     jitted = jax.jit(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve).final_state)(p0)
-    np.testing.assert_allclose(jitted, traj.final_state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jitted, traj.final_state, **SAME)
     # throw=False under vmap: per-element codes, the good elements unaffected.
     p0s = jnp.zeros((3, 5)).at[1, 4].set(jnp.nan)
     out = jax.vmap(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve, throw=False))(p0s)
@@ -151,8 +155,8 @@ def test_user_jit_and_vmap_of_lift(warm_lift):
         "nonfinite_input",
         "successful",
     ]
-    np.testing.assert_allclose(out.final_state[0], traj.final_state, atol=1e-12)
-    np.testing.assert_allclose(out.final_state[2], traj.final_state, atol=1e-12)
+    np.testing.assert_allclose(out.final_state[0], traj.final_state, **SAME)
+    np.testing.assert_allclose(out.final_state[2], traj.final_state, **SAME)
     # throw=True inside the user's jit: equinox's in-program check raises.
     with pytest.raises(Exception, match="contains NaN or inf"):
         jax.jit(lambda p: jr.lift(ELLIPSOID_PLANE, p, curve).final_state)(p0s[1])
@@ -182,7 +186,11 @@ def test_pose_check_and_contact_checks_raise_after_the_program(warm_lift):
     with pytest.raises(jr.JaxrollError, match=r"normal slip v\[2\] must be 0"):
         ELLIPSOID_PLANE.velocity(p, jnp.ones(3), jnp.array([0.0, 0.0, 1.0]))
     g = ELLIPSOID_PLANE.pose(p)
-    np.testing.assert_allclose(ELLIPSOID_PLANE.config_from_pose(g).coords, p.coords)
+    np.testing.assert_allclose(
+        ELLIPSOID_PLANE.config_from_pose(g).coords,
+        p.coords,
+        **({} if FLOAT64 else SAME),
+    )
     far = g.at[2, 3].add(0.5)  # lifted off the plane
     with pytest.raises(jr.JaxrollError, match="does not put the bodies in contact"):
         ELLIPSOID_PLANE.config_from_pose(far)
