@@ -158,7 +158,9 @@ def test_planner_stages_reuse_programs_across_axes():
     p0 = jr.Config(jnp.array([0.2, 0.5, 0.1, 0.4, 0.4]))
     # A round ellipsoid of radius r: the middle radius is r (mean curvature 1/r).
     pair = jr.ContactPair(jr.Ellipsoid(1.5, 1.5, 1.5), jr.Plane())
-    np.testing.assert_allclose(float(middle_radius(pair, p0, pf)), 1.5, rtol=1e-9)
+    np.testing.assert_allclose(
+        float(middle_radius(pair, p0, pf)), 1.5, rtol=1e-9 if FLOAT64 else 1e-6
+    )
     radii = jnp.array([0.9, 1.1])
     v = equivalent_ball_candidates(pair, p0, pf, radii)
     other = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())

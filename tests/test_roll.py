@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.interpolate
 import scipy.linalg
+from conftest import FLOAT64
 
 import jaxroll as jr
 
@@ -77,6 +78,7 @@ def test_piecewise_constant_values():
     np.testing.assert_array_equal(pc.jump_ts, [0.5, 1.5])
 
 
+@pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
 def test_cubic_spline_matches_scipy():
     rng = np.random.default_rng(0)
     ts = np.cumsum(rng.uniform(0.1, 0.4, 9))
@@ -114,6 +116,7 @@ def test_command_structure_errors(ball_plane):
 # ------------------------------------------------------- slip and spin
 
 
+@pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
 def test_commanded_slip_and_spin_recovered(ball_ball):
     """docs/math.md section 3's [checked] case, now time-varying: differentiating
     the poses gives back the commanded omega and v in obj1's contact frame."""
@@ -178,6 +181,7 @@ def _hat(w):
     return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
 
 
+@pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
 def test_pole_crossing_closed_form(ball_plane):
     """A constant angular velocity in the world (obj2's frame, `frame="body2"`)
     about an axis through the ball's chart poles' great circle: the contact point

@@ -423,6 +423,7 @@ def _hooks_fresh():
     jax.clear_caches()
 
 
+@pytest.mark.skipif(not FLOAT64, reason="float64 tolerances")
 def test_user_geometry_hooks_are_used_by_lifts_and_brackets():
     """A user surface's hooks are what lifts and brackets read: the hooks run, and
     the numbers equal those of `jr.Sphere` on the same pair (and the lift has no
@@ -541,7 +542,9 @@ def test_declared_capabilities():
         ],
         sphere_radius=r,
     )
-    assert atlas.strictly_convex and float(atlas.sphere_radius) == r
+    assert atlas.strictly_convex and float(atlas.sphere_radius) == float(
+        jnp.asarray(r, atlas.sphere_radius.dtype)
+    )
     assert jr.Atlas(atlas.charts).sphere_radius is None
     start = jnp.array([0.2, 0.4])
     g = jr.curves.Geodesic(atlas, start, 0.7, 1.5)
