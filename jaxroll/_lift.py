@@ -382,8 +382,34 @@ def _default_tols(dtype) -> tuple[float, float]:
     return (1e-9, 1e-9) if dtype == jnp.float64 else (1e-5, 1e-5)
 
 
-def _default_curve_tol(dtype) -> float:
-    return 1e-8 if dtype == jnp.float64 else 1e-4
+def _tolerances(rtol, atol, curve_tol, dtype) -> tuple:
+    """`(rtol, atol, curve_tol)` with the defaults of `dtype` for those that are None:
+    1e-9, 1e-9, 1e-8 in float64; 1e-5, 1e-5, 1e-4 in float32."""
+    rtol_d, atol_d = _default_tols(dtype)
+    curve_d = 1e-8 if dtype == jnp.float64 else 1e-4
+    return (
+        rtol_d if rtol is None else rtol,
+        atol_d if atol is None else atol,
+        curve_d if curve_tol is None else curve_tol,
+    )
+
+
+def _save_times(ts, who: str) -> tuple[np.ndarray, tuple[int, ...] | None]:
+    """Concrete save times checked (1-d, non-empty, increasing, in [0, 1]) as a
+    float64 array, and `ends`: for save times at the ends only, which rows are
+    `t = 1` (then nothing is interpolated: much cheaper in a vmapped solve, where
+    the saving loop would run on most steps of the batch), else None."""
+    ts = np.asarray(ts, dtype=np.float64)
+    if ts.ndim != 1 or ts.shape[0] < 1:
+        raise ValueError(f"{who}: `ts` must be a non-empty 1-d array, got {ts.shape}.")
+    if not np.all((ts >= 0) & (ts <= 1)) or np.any(np.diff(ts) < 0):
+        raise ValueError(
+            f"{who}: `ts` must be increasing and lie in [0, 1] (no NaN), got "
+            f"{ts.tolist()}."
+        )
+    if np.all((ts == 0.0) | (ts == 1.0)):
+        return ts, tuple(int(x) for x in (ts == 1.0))
+    return ts, None
 
 
 def _all_finite(tree) -> Array:
@@ -511,27 +537,9 @@ def lift(
         if ts.ndim != 1:
             raise ValueError(f"lift: `ts` must be a 1-d array, got shape {ts.shape}.")
     else:
-        ts = np.asarray(ts, dtype=np.float64)
-        if ts.ndim != 1 or ts.shape[0] < 1:
-            raise ValueError(
-                f"lift: `ts` must be a non-empty 1-d array, got {ts.shape}."
-            )
-        if not np.all((ts >= 0) & (ts <= 1)) or np.any(np.diff(ts) < 0):
-            raise ValueError(
-                "lift: `ts` must be increasing and lie in [0, 1] (no NaN), got "
-                f"{ts.tolist()}."
-            )
-        # Save times at the ends only need no dense interpolation (much cheaper in a
-        # vmapped solve: the saving loop would run on most steps of the batch).
-        ends = None
-        if np.all((ts == 0.0) | (ts == 1.0)):
-            ends = tuple(int(x) for x in (ts == 1.0))
+        ts, ends = _save_times(ts, "lift")
         ts = ts.astype(dtype)
-    rtol_d, atol_d = _default_tols(dtype)
-    rtol = rtol_d if rtol is None else rtol
-    atol = atol_d if atol is None else atol
-    if curve_tol is None:
-        curve_tol = _default_curve_tol(dtype)
+    rtol, atol, curve_tol = _tolerances(rtol, atol, curve_tol, dtype)
     _check_options(rtol, atol, curve_tol, chart_margin, max_steps)
     progress_meter = as_meter(progress_meter, "lift")
 
@@ -1014,7 +1022,7 @@ def lift_many(
     else:
         coords = as_float(p0)
         charts = jnp.zeros(coords.shape[:-1] + (2,), jnp.int32)
-    n = pair.dim  # 5, or 4 for the disk
+    n, dtype = pair.dim, coords.dtype  # dim 5, or 4 for the disk
     if coords.ndim == 1 and coords.shape == (n,) and charts.shape == (2,):
         pass  # broadcast inside the jitted program
     elif coords.shape != (B, n) or charts.shape != (B, 2):
@@ -1026,33 +1034,17 @@ def lift_many(
     if ts is None:
         ts = np.linspace(0.0, 1.0, int(n_save))
     if not isinstance(ts, jax.core.Tracer):
-        ts = np.asarray(ts, dtype=np.float64).reshape(-1)
-        if ts.shape[0] < 1 or not (
-            np.all((ts >= 0) & (ts <= 1)) and np.all(np.diff(ts) >= 0)
-        ):
-            raise ValueError(
-                "lift_many: `ts` must be non-empty, increasing and lie in [0, 1] (no "
-                f"NaN), got {ts.tolist()}."
-            )
-        if np.all((ts == 0.0) | (ts == 1.0)):
-            # Save times at the ends only: static, so that each `lift` of the batch
-            # sees them and interpolates nothing.
-            ts = tuple(float(x) for x in ts)
-        else:  # an array of the program: other times of the same count retrace nothing
-            ts = ts.astype(coords.dtype)
-    # The numeric tolerances as arrays of the program, as `jr.lift` passes them
-    # (checked here: inside the program `lift` sees them traced).
-    _check_options(
-        options.get("rtol"), options.get("atol"), options.get("curve_tol"),
-        options.get("chart_margin"), None, "lift_many",
-    )  # fmt: skip
-    rtol_d, atol_d = _default_tols(coords.dtype)
-    defaults = dict(
-        rtol=rtol_d, atol=atol_d, curve_tol=_default_curve_tol(coords.dtype)
-    )
-    for name, default in defaults.items():  # defaults filled in: one structure
-        value = default if options.get(name) is None else options[name]
-        options[name] = _as_option(value, coords.dtype)
+        ts, ends = _save_times(np.reshape(ts, -1), "lift_many")
+        # Save times at the ends only stay static, so that each `lift` of the batch
+        # sees them and interpolates nothing; others are an array of the program
+        # (other times of the same count retrace nothing).
+        ts = tuple(float(x) for x in ts) if ends is not None else ts.astype(dtype)
+    # The tolerances (defaults filled in: one structure) as arrays of the program,
+    # as `jr.lift` passes them; checked here, as inside the program they are traced.
+    names = ("rtol", "atol", "curve_tol")
+    tols = _tolerances(*(options.get(k) for k in names), dtype)
+    _check_options(*tols, options.get("chart_margin"), None, "lift_many")
+    options.update({k: _as_option(v, dtype) for k, v in zip(names, tols, strict=True)})
 
     devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)

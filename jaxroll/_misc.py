@@ -3,7 +3,36 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from jaxtyping import Array, ArrayLike
+
+
+def cosine_adam(learning_rate, steps, alpha: float):
+    """optax Adam whose learning rate decays as `optax.cosine_decay_schedule(
+    learning_rate, steps, alpha)`, with `learning_rate` and `steps` arrays (traced,
+    so that one program serves every schedule): optax's cosine over a unit horizon,
+    at `count / steps` (optax checks `decay_steps > 0` in Python)."""
+    unit = optax.cosine_decay_schedule(1.0, 1.0, alpha=alpha)
+    return optax.adam(lambda count: learning_rate * unit(count / steps))
+
+
+def check_real_scalar(who: str, name: str, value, strict: bool) -> None:
+    """Trace-time check that an option is a finite real number, `> 0` (`strict`) or
+    `>= 0`; a traced value is not checked. ValueError naming `who` and `name`."""
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value)
+    ok = arr.shape == () and (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    )
+    if ok:
+        x = float(arr)
+        ok = bool(np.isfinite(x) and (x > 0 if strict else x >= 0))
+    if not ok:
+        low = "> 0" if strict else ">= 0"
+        raise ValueError(
+            f"{who}: `{name}` must be a finite real number {low}, got {value!r}."
+        )
 
 
 def default_float():

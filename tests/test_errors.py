@@ -624,7 +624,7 @@ def test_pose_check_needs_a_finite_trajectory():
         (
             lambda: jr.lift_many(BALL_PLANE, P, [LINE, LINE], ts=[0.0, 0.6, 0.5]),
             ValueError,
-            r"lift_many: `ts` must be non-empty, increasing",
+            r"lift_many: `ts` must be increasing and lie in \[0, 1\]",
         ),
         (
             lambda: jr.lift_many(BALL_PLANE, P, [LINE, LINE], rtol=float("nan")),

@@ -26,7 +26,7 @@ from .._checks import config_error
 from .._contact import Config, ContactPair, as_config
 from .._curves import FourierLoop
 from .._lift import lift, rechart
-from .._misc import rotation_residual, wrap_angle
+from .._misc import check_real_scalar, cosine_adam, rotation_residual, wrap_angle
 from .._progress import Progress, as_meter, default_meter
 from .._results import RESULTS
 from .._stored import stored_program
@@ -117,17 +117,10 @@ class _DesignProblem(eqx.Module):
         return jnp.where(tr.result == RESULTS.successful, r, 1e3)
 
 
-# optax's cosine decay over a unit horizon, evaluated at `count / steps`: the same
-# schedule as `optax.cosine_decay_schedule(learning_rate, steps, alpha)` with the
-# learning rate and the horizon as traced arrays (optax checks `decay_steps > 0` in
-# Python), so that one program serves every schedule.
-_UNIT_COSINE = optax.cosine_decay_schedule(1.0, 1.0, alpha=0.05)
-
-
 def _optimizer(learning_rate: Array, steps: Array):
     """optax Adam with the cosine-decayed learning rate (`learning_rate` scalar,
-    `steps` the decay horizon, both arrays)."""
-    return optax.adam(lambda count: learning_rate * _UNIT_COSINE(count / steps))
+    `steps` the decay horizon, both arrays: `cosine_adam`)."""
+    return cosine_adam(learning_rate, steps, alpha=0.05)
 
 
 @stored_program(store=False)
@@ -249,12 +242,12 @@ def design_loop(
             raise ValueError(
                 f"design_loop: `{name}` must be a positive int, got {value!r}."
             )
-    for name, value, low in (
-        ("learning_rate", learning_rate, "> 0"),
-        ("tol", tol, "> 0"),
-        ("length_weight", length_weight, ">= 0"),
+    for name, value, strict in (
+        ("learning_rate", learning_rate, True),
+        ("tol", tol, True),
+        ("length_weight", length_weight, False),
     ):
-        _check_scalar(name, value, low)
+        check_real_scalar("design_loop", name, value, strict)
     p0 = as_config(p0, pair.dim)
     # Checked here: NaN would otherwise only show as no convergence after all steps.
     if not isinstance(p0.coords, jax.core.Tracer) and not bool(
@@ -317,24 +310,6 @@ def design_loop(
     design = _design_result(problem, theta, jnp.asarray(tol, dtype))
     losses = jnp.asarray(history[:, best])
     return eqx.tree_at(lambda d: d.losses, design, losses)
-
-
-def _check_scalar(name: str, value: Any, low: str) -> None:
-    """Trace-time check of a real scalar option of `design_loop` (skipped for a
-    traced value): finite and `> 0` or `>= 0` (`low`)."""
-    if isinstance(value, jax.core.Tracer):
-        return
-    arr = np.asarray(value)
-    ok = arr.shape == () and (
-        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-    )
-    if ok:
-        x = float(arr)
-        ok = np.isfinite(x) and (x > 0 if low == "> 0" else x >= 0)
-    if not ok:
-        raise ValueError(
-            f"design_loop: `{name}` must be a finite real number {low}, got {value!r}."
-        )
 
 
 def _holonomy_of(pair: ContactPair, p0: Config, end: Config) -> Array:

@@ -34,7 +34,7 @@ import optimistix as optx
 from .._contact import Config, ContactPair
 from .._curves import Polyline
 from .._lift import lift
-from .._misc import rotation_residual
+from .._misc import check_real_scalar, cosine_adam, rotation_residual
 from .._results import RESULTS, raise_if_failed
 from .._stored import stored_program
 from .._types import Plan, Segment, segment_lengths
@@ -176,12 +176,11 @@ def _optimise(problem: _Problem, v0, steps, lr, mu0, mu1, delta, lm_steps):
             pen = pen + jnp.sum(problem.region_terms(v, samples, delta) ** 2)
         return _length(pair, p0, v) + mu * pen
 
-    # `steps` and `lr` are traced: optax's cosine decay over a unit horizon at
-    # count / steps, and the weights of `jnp.geomspace(mu0, mu1, steps)` one per
-    # step of a `fori_loop`, so that one program serves every schedule.
-    unit = optax.cosine_decay_schedule(1.0, 1.0, alpha=0.02)
+    # `steps` and `lr` are traced (`cosine_adam`, and the weights of
+    # `jnp.geomspace(mu0, mu1, steps)` one per step of a `fori_loop`), so that one
+    # program serves every schedule.
     horizon = steps.astype(v0.dtype)
-    opt = optax.adam(lambda count: lr * unit(count / horizon))
+    opt = cosine_adam(lr, horizon, alpha=0.02)
     log_ratio = jnp.log(jnp.asarray(mu1 / mu0, v0.dtype))
 
     def step(i, carry):
@@ -307,12 +306,9 @@ def _settings(plan, steps, learning_rate, tol, rtol, atol, n_save, max_steps, ba
         steps = 1500 if ball else 150
     if not (isinstance(steps, (int, np.integer)) and steps >= 1):
         raise ValueError(f"shorten: `steps` must be an int >= 1, got {steps!r}.")
+    if learning_rate is not None:
+        check_real_scalar("shorten", "learning_rate", learning_rate, True)
     lr = 0.05 if learning_rate is None else float(learning_rate)
-    if not (np.isfinite(lr) and lr > 0):
-        raise ValueError(
-            f"shorten: `learning_rate` must be a finite number > 0, got "
-            f"{learning_rate!r}."
-        )
     return int(steps), lr, options
 
 
