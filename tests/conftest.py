@@ -136,3 +136,49 @@ def _release_compiled_programs():
     if _memory_maps() > _MAX_MAPS:
         jax.clear_caches()
         gc.collect()
+
+
+# `JAXROLL_TEST_PROFILE=DIR`: where each test's time goes, one JSON file per worker
+# process in DIR: for every test, its wall time and the seconds `jax.monitoring`
+# reports for tracing, lowering and XLA compiles, with the names of the programs
+# compiled. For finding what a suite run spends its time on; off by default.
+PROFILE = os.environ.get("JAXROLL_TEST_PROFILE")
+if PROFILE:
+    import atexit
+    import json
+    import time
+
+    _spent: dict = {}
+    _current = ["<collection>"]
+    _EVENTS = {
+        "jaxpr_trace_duration": "trace",
+        "jaxpr_to_mlir_module_duration": "lower",
+        "backend_compile_duration": "compile",
+    }
+
+    def _listener(event, duration, **kwargs):
+        key = _EVENTS.get(event.rsplit("/", 1)[-1])
+        if key is None:
+            return
+        row = _spent.setdefault(_current[0], {"wall": 0.0, "programs": {}})
+        row[key] = row.get(key, 0.0) + duration
+        if key == "compile":
+            name = str(kwargs.get("fun_name", "?"))
+            row["programs"][name] = row["programs"].get(name, 0.0) + duration
+
+    jax.monitoring.register_event_duration_secs_listener(_listener)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current[0] = item.nodeid
+        t = time.perf_counter()
+        yield
+        row = _spent.setdefault(item.nodeid, {"wall": 0.0, "programs": {}})
+        row["wall"] += time.perf_counter() - t
+
+    def _dump():
+        os.makedirs(PROFILE, exist_ok=True)
+        with open(os.path.join(PROFILE, f"profile-{os.getpid()}.json"), "w") as f:
+            json.dump(_spent, f)
+
+    atexit.register(_dump)
