@@ -23,19 +23,33 @@ class PoseCheck(eqx.Module):
     |d/dt (g c1)| with c1 held fixed in obj1's body, `spin` = |omega . n2|, and
     `speed` = |d/dt c2| (speed of the contact point on obj2) to scale them.
     `max_slip`, `max_spin` are relative to the largest speed, so they are
-    O(dt^order) for a rolling trajectory (and O(1) for one that slips or spins)."""
+    O(dt^order) for a rolling trajectory (and O(1) for one that slips or spins).
+    Where the contact point does not move (largest speed at most `speed_rounding`,
+    the rounding of the finite differences of a constant contact point: a constant
+    curve), there is no speed to scale by: they are then the largest absolute slip
+    and spin, themselves rounding.
+
+    `speed_rounding` (scalar): `jr.pose_check` sets it to 16 eps (1 + max |c2|)
+    max_m sum_k |w_mk| for the stencil weights w; 0 for a `PoseCheck` built by
+    hand."""
 
     slip: Array
     spin: Array
     speed: Array
+    speed_rounding: Array | float = 0.0
+
+    def _relative(self, x: Array) -> Array:
+        top = jnp.max(self.speed)
+        moving = top > self.speed_rounding
+        return jnp.max(x) / jnp.where(moving, top, jnp.ones_like(top))
 
     @property
     def max_slip(self) -> Array:
-        return jnp.max(self.slip) / jnp.maximum(jnp.max(self.speed), 1e-300)
+        return self._relative(self.slip)
 
     @property
     def max_spin(self) -> Array:
-        return jnp.max(self.spin) / jnp.maximum(jnp.max(self.speed), 1e-300)
+        return self._relative(self.spin)
 
 
 def _stencil_weights(ts: Array, half: int) -> Array:
@@ -137,6 +151,11 @@ def _pose_check_program(pair, ts, g, states, charts, corners, half):
     n2 = F2[mid, :, 2]
     spin = jnp.abs(jnp.sum(omega * n2, -1))
     speed = safe_norm(deriv(c2))
+    # |sum_k w_k c2| for a constant c2 is at most ~eps sum_k |w_k| |c2|
+    eps = jnp.finfo(ts.dtype).eps
+    speed_rounding = (
+        16 * eps * (1 + jnp.max(jnp.abs(c2))) * jnp.max(jnp.sum(jnp.abs(w), axis=1))
+    )
     if corners is not None:
         c = jnp.asarray(corners, ts.dtype).reshape(-1)
         lo, hi = ts[: n - 2 * half], ts[2 * half :]
@@ -147,7 +166,8 @@ def _pose_check_program(pair, ts, g, states, charts, corners, half):
     not_increasing = RESULTS.where(
         finite & ~distinct, RESULTS.ts_not_increasing, RESULTS.successful
     )
-    return PoseCheck(slip=slip, spin=spin, speed=speed), nonfinite, not_increasing
+    check = PoseCheck(slip=slip, spin=spin, speed=speed, speed_rounding=speed_rounding)
+    return check, nonfinite, not_increasing
 
 
 def rotation_angle(Ra: Array, Rb: Array) -> Array:

@@ -20,6 +20,11 @@ import jaxroll as jr
 
 FLOAT64 = jnp.zeros(()).dtype == jnp.float64
 TOL = 1e-12 if FLOAT64 else 1e-5
+# The lift's own slip and spin at its default tolerances: float64 (Dopri8, 1e-9)
+# measured 1.3e-6; float32 (Tsit5, 1e-5) 1.4e-3, of which float64 with Tsit5 at 1e-5
+# shows 3.6e-4: the looser default, and float32 rounding amplified by the five-point
+# stencil of pose_check (2026-12-25)
+SLIP = 1e-5 if FLOAT64 else 5e-3
 DOC = Path(__file__).resolve().parent.parent / "docs" / "architecture.md"
 
 
@@ -71,11 +76,11 @@ def test_lift_rolls_without_slip(example):
     traj = example["traj"]
     assert traj.result == jr.RESULTS.successful
     check = jr.pose_check(example["pair"], traj, example["square"].jump_ts)
-    assert float(check.max_slip) < 1e-5
-    assert float(check.max_spin) < 1e-5
+    assert float(check.max_slip) < SLIP
+    assert float(check.max_spin) < SLIP
     # the contact point on the bowl follows the square (the curve lies on obj2)
     np.testing.assert_allclose(
-        traj.states[:, 2:4][-1], jnp.array([0.2, -0.1]), atol=1e-8
+        traj.states[:, 2:4][-1], jnp.array([0.2, -0.1]), atol=1e-8 if FLOAT64 else 1e-5
     )
 
 

@@ -681,3 +681,33 @@ def test_structure_errors():
         jr.ContactPair(jr.Sphere(1.0), "plane")
     with pytest.raises(ValueError, match="must be positive"):
         jr.Disk(0.0)
+
+
+def test_pose_check_of_a_stationary_trajectory_is_finite():
+    # A contact point that never moves (a constant curve) gives no speed to scale
+    # slip and spin by: they are reported absolute (the stencil's rounding), not
+    # 0 / 1e-300 (which was 1e285 in float64 and inf or NaN in float32).
+    from types import SimpleNamespace
+
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    p = jr.Config(jnp.array([0.3, -0.2, 0.1, 0.4, 0.7]), (0, 0))
+    n = 9
+    still = SimpleNamespace(
+        ts=jnp.linspace(0.0, 1.0, n),
+        states=jnp.tile(p.coords, (n, 1)),
+        charts=jnp.zeros((n, 2), jnp.int32),
+        poses=jnp.tile(pair.pose(p), (n, 1, 1)),
+    )
+    check = jr.pose_check(pair, still)
+    assert float(jnp.max(check.speed)) <= float(check.speed_rounding)
+    for value, absolute in ((check.max_slip, check.slip), (check.max_spin, check.spin)):
+        assert np.isfinite(float(value)) and float(value) < 100 * TOL
+        assert float(value) == float(jnp.max(absolute))
+    # the same for a PoseCheck of either dtype built by hand, all zeros
+    for dtype in (jnp.float32, jnp.float64 if FLOAT64 else jnp.float32):
+        zero = jnp.zeros(4, dtype)
+        assert float(jr.PoseCheck(zero, zero, zero).max_slip) == 0.0
+    # a moving one is still relative to its largest speed
+    slip, speed = jnp.array([1e-3, 2e-3]), jnp.array([0.5, 4.0])
+    moving = jr.PoseCheck(slip, slip, speed)
+    np.testing.assert_allclose(float(moving.max_slip), 2e-3 / 4.0, rtol=1e-6)

@@ -14,6 +14,12 @@ from jaxroll._saving import SaveTimes, loop_kind, save_times_valid, saved_rows
 # Duplicates, both ends, and a dense cluster that a single step must cover.
 TS = np.concatenate([[0.0, 0.0], np.linspace(0.05, 0.06, 20), [0.5, 0.5, 0.9, 2.0]])
 T1 = 2.0
+FLOAT64 = jnp.zeros(()).dtype == jnp.float64
+# the controller's tolerance, the solution against its closed form, saved-row
+# derivatives against SaveAt(ts)'s and against their closed form
+SOLVE, EXACT, SAME, CLOSED = (
+    (1e-11, 1e-8, 1e-12, 1e-7) if FLOAT64 else (1e-6, 1e-4, 1e-5, 1e-3)
+)
 
 
 def _solve(y0, omega, ts, own: bool, adjoint):
@@ -35,7 +41,7 @@ def _solve(y0, omega, ts, own: bool, adjoint):
         (y0, jnp.zeros_like(y0)),
         args=omega,
         saveat=saveat,
-        stepsize_controller=diffrax.PIDController(rtol=1e-11, atol=1e-11),
+        stepsize_controller=diffrax.PIDController(rtol=SOLVE, atol=SOLVE),
         max_steps=4096,
         adjoint=adjoint,
         throw=False,
@@ -56,7 +62,7 @@ def test_save_times_match_saveat_ts(adjoint):
     assert int(rejected) > 0  # rejected steps' rows were discarded
     np.testing.assert_array_equal(own, ref)
     exact = 0.7 * np.cos(3.0 * TS)
-    np.testing.assert_allclose(own[:, 0], exact, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(own[:, 0], exact, rtol=0, atol=EXACT)
 
     # Derivatives through the saved rows, in the mode the adjoint supports.
     def loss(own):
@@ -69,10 +75,10 @@ def test_save_times_match_saveat_ts(adjoint):
     else:
         d = jax.jit(lambda own: jax.grad(loss(own))(omega), static_argnums=0)
     d_own, d_ref = d(True), d(False)
-    np.testing.assert_allclose(d_own, d_ref, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(d_own, d_ref, rtol=SAME, atol=0)
     # against the closed form: d/dw sum (y0 cos(w t))^2 = -sum y0^2 t sin(2 w t)
     closed = -np.sum(0.49 * TS * np.sin(2 * 3.0 * TS))
-    np.testing.assert_allclose(d_own, closed, rtol=1e-7)
+    np.testing.assert_allclose(d_own, closed, rtol=CLOSED)
 
 
 def test_save_times_valid():

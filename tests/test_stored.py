@@ -17,6 +17,10 @@ from jax.experimental.compilation_cache import compilation_cache as cc
 import jaxroll as jr
 from jaxroll import _stored
 
+# float32 rounding of one elementwise program against NumPy, or of two compiles of
+# one program (with and without the backend options): a few units in the last place.
+F32 = 0.0 if jnp.zeros(()).dtype == jnp.float64 else 5e-7
+
 BALL_PLANE = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
 ELLIPSOID_PLANE = jr.ContactPair(jr.Ellipsoid(1.0, 0.8, 1.3), jr.Plane())
 SQUARE = np.array([[0.0, 0.0], [0.4, 0.0], [0.4, 0.4], [0.0, 0.4]])
@@ -152,22 +156,28 @@ def test_one_shot_programs_compile_fast_and_nest(store, monkeypatch):
         _stored, "_recall_from", lambda p, o: recalls.append(o) or real(p, o)
     )
     out = _one_shot_toy(x, 3.0)
-    np.testing.assert_allclose(out["y"], default, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(
+        out["y"], default, rtol=max(F32, 1e-14), atol=max(F32, 1e-14)
+    )
     options = {**_stored.backend_compile_options(), **_stored.ONE_SHOT_COMPILE}
     assert out["scale"] == 3.0 and recalls == [options]
     np.testing.assert_allclose(
-        jax.jit(lambda x: _one_shot_toy(x, 3.0)["y"])(x), default, rtol=1e-14
+        jax.jit(lambda x: _one_shot_toy(x, 3.0)["y"])(x), default, rtol=max(F32, 1e-14)
     )
     np.testing.assert_allclose(
         jax.vmap(lambda x: _one_shot_toy(x, 3.0)["y"])(x[None]), default[None]
     )
     g = jax.grad(lambda x: _one_shot_toy(x, 3.0)["y"][-1])(x)
-    np.testing.assert_allclose(g, 3.0 * jnp.cos(x), rtol=1e-13)
+    np.testing.assert_allclose(g, 3.0 * jnp.cos(x), rtol=max(F32, 1e-13))
     # without the cache too: the options-compiled program eagerly, nested inside
     jax.config.update("jax_compilation_cache_dir", None)
-    np.testing.assert_allclose(_one_shot_toy(x, 2.0)["y"], default * 2 / 3, rtol=1e-14)
     np.testing.assert_allclose(
-        jax.jit(lambda x: _one_shot_toy(x, 2.0)["y"])(x), default * 2 / 3, rtol=1e-14
+        _one_shot_toy(x, 2.0)["y"], default * 2 / 3, rtol=max(F32, 1e-14)
+    )
+    np.testing.assert_allclose(
+        jax.jit(lambda x: _one_shot_toy(x, 2.0)["y"])(x),
+        default * 2 / 3,
+        rtol=max(F32, 1e-14),
     )
 
 
@@ -189,21 +199,21 @@ def test_top_level_programs_compile_with_the_backend_options(monkeypatch):
         return program
 
     reference = 2.0 * np.cos(np.asarray(x))
-    np.testing.assert_allclose(make()(x), reference, rtol=1e-15)
+    np.testing.assert_allclose(make()(x), reference, rtol=max(F32, 1e-15))
     monkeypatch.setattr(_stored, "_BACKEND_OPTIONS", {"xla_cpu_no_such_option": True})
     program = make()
     with pytest.raises(Exception, match="No such compile option"):
         program(x)
-    np.testing.assert_allclose(jax.jit(program)(x), reference, rtol=1e-15)
+    np.testing.assert_allclose(jax.jit(program)(x), reference, rtol=max(F32, 1e-15))
     # Concrete arguments inside the user's trace (closed over): nested all the same.
     inner = jax.jit(lambda y: program(x) + y)(1.0)
-    np.testing.assert_allclose(inner, reference + 1.0, rtol=1e-15)
+    np.testing.assert_allclose(inner, reference + 1.0, rtol=max(F32, 1e-15))
     # The probe: a jaxlib without the option compiles jaxroll's programs with XLA's
     # defaults.
     monkeypatch.setattr(_stored, "CPU_COMPILE", {"xla_cpu_no_such_option": True})
     monkeypatch.setattr(_stored, "_BACKEND_OPTIONS", None)
     assert _stored.backend_compile_options() == {}
-    np.testing.assert_allclose(make()(x), reference, rtol=1e-15)
+    np.testing.assert_allclose(make()(x), reference, rtol=max(F32, 1e-15))
 
 
 def test_which_programs_are_one_shot():
@@ -397,7 +407,7 @@ def test_prepare_compiles_in_the_background_for_the_call(stored, request, monkey
     y, compiles = _call_counting_compiles(_toy_ahead, x, 2.0, w)
     assert len(_TRACED_IN) == 1 and compiles == []
     expected = np.cos(np.asarray(x)) * 2.0 + np.arange(n) * 0.5
-    np.testing.assert_allclose(np.asarray(y), expected, rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(y), expected, rtol=max(F32, 1e-15))
 
 
 def test_a_call_beside_its_prepare_exports_once(store, monkeypatch):
@@ -410,7 +420,9 @@ def test_a_call_beside_its_prepare_exports_once(store, monkeypatch):
     y = _toy_ahead(x, 3.0)
     wait()
     assert exports.n == 1 and len(_files(store, ".bin")) == 1
-    np.testing.assert_allclose(np.asarray(y), np.cos(np.asarray(x)) * 3.0, rtol=1e-15)
+    np.testing.assert_allclose(
+        np.asarray(y), np.cos(np.asarray(x)) * 3.0, rtol=max(F32, 1e-15)
+    )
 
 
 def test_prepare_does_nothing_where_it_cannot_help(monkeypatch):
