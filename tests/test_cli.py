@@ -88,7 +88,10 @@ def test_negative_values_are_not_options():
 def test_surface_specs():
     s = _cli.make_surface("ellipsoid:a=1,b=0.8,c=1.3")
     assert isinstance(s, jr.Ellipsoid)
-    assert (float(s.a), float(s.b), float(s.c)) == (1.0, 0.8, 1.3)
+    # the axes in the default dtype (float32: 0.8 is 0.800000011920929)
+    assert [float(s.a), float(s.b), float(s.c)] == pytest.approx(
+        [1.0, 0.8, 1.3], rel=1e-15 if FLOAT64 else 1e-7
+    )
     assert float(_cli.make_surface("sphere:radius=pi").radius) == pytest.approx(np.pi)
     assert float(_cli.make_surface(" Sphere ").radius) == 1.0
     t = _cli.make_surface({"type": "torus", "R": 3, "r": 0.5})
@@ -617,4 +620,4 @@ def test_long_calls_take_a_progress_meter(capsys):
         pair, jnp.zeros(5), pf, n_save=5, progress_meter=diffrax.TextProgressMeter()
     )
     assert res.status == "converged"
-    assert float(res.error) < 1e-9
+    assert float(res.error) < (1e-9 if FLOAT64 else 1e-3)  # the default tol

@@ -16,6 +16,9 @@ import pytest
 import jaxroll as jr
 from jaxroll import viz
 
+# float32 rounding of rolled lengths and drawn points
+EXACT = 1e-12 if jnp.zeros(()).dtype == jnp.float64 else 1e-6
+
 matplotlib = pytest.importorskip("matplotlib")
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -88,7 +91,7 @@ def test_segment_ranges(plan):
     (r1, a1, b1), (r2, a2, b2) = viz.segment_ranges(other, BALL)
     assert (r1, r2) == ("step 1", "bracket")
     assert a1 == 0.0 and b2 == 1.0
-    assert b1 == pytest.approx(0.4, abs=1e-12) and a2 == b1
+    assert b1 == pytest.approx(0.4, abs=EXACT) and a2 == b1
 
 
 def test_plane_trace(plan, tmp_path):
@@ -113,8 +116,8 @@ def test_contact_curve_on_the_ball(plan, tmp_path):
     x, y, z = np.concatenate([np.stack(ln.get_data_3d(), 1) for ln in curves]).T
     s = np.arctan2(z, x)
     assert np.allclose(x, np.cos(s)) and np.allclose(y, 0) and np.allclose(z, np.sin(s))
-    assert s.min() == pytest.approx(0.0, abs=1e-12)
-    assert s.max() == pytest.approx(1.0, abs=1e-12)  # rolled length 1 on a unit ball
+    assert s.min() == pytest.approx(0.0, abs=EXACT)
+    assert s.max() == pytest.approx(1.0, abs=EXACT)  # rolled length 1 on a unit ball
     assert (tmp_path / "c.png").stat().st_size > 0
     with pytest.raises(ValueError, match="obj1"):
         viz.contact_curve(BALL, plan, body="obj3")
