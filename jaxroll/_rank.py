@@ -65,6 +65,9 @@ class GrowthVector(eqx.Module):
     - `frame` (n, K): the bracket values in `words` order (unscaled).
     - `scales` (K,): each column's cancellation scale (`jr.lie_frame`).
     - `rtol`: the relative tolerance used; `result`: a `jr.RESULTS`.
+    - `charts` (2,) int32: the charts whose coordinates `frame` is in: those of the
+      configuration given, unless it lay near the edge of one of them (see
+      `jr.growth_vector`).
     - `words` (static): the Hall words of the columns; `dim` (static): dim P.
 
     Rank rule: the columns are divided by their scales, so the rank does not change
@@ -81,6 +84,7 @@ class GrowthVector(eqx.Module):
     result: RESULTS
     words: tuple = eqx.field(static=True)
     dim: int = eqx.field(static=True)
+    charts: Int[ArrayLike, "2"] | None = None
 
     @property
     def growth(self) -> tuple[int, ...]:
@@ -162,11 +166,21 @@ def growth_vector(
       chart, singular relative curvature, NaN); otherwise see `result`.
 
     **Returns:** a `jr.GrowthVector`; e.g. `(2, 3, 5)` for a ball on the plane.
+
+    The rank is the same in every chart, but its numerical value is not: near the
+    edge of a chart (a pole of the sphere's chart 0) chart coordinates are
+    ill-conditioned, and the unit ball on the plane read `(2, 3, 4)` at 8e-4 from
+    the pole and `(2, 2, 2)` at 1e-4. So a concrete `p` closer to the edge of its
+    chart than `EDGE_FRACTION` (5 %) of the chart's narrowest finite width is first
+    re-expressed (`jr.rechart`) in the chart of the atlas where it lies farthest
+    from the edge (`surface.best_chart`), and `frame`, `scales` and the singular
+    values are in those charts (`GrowthVector.charts`). Under a transform (a traced
+    `p`) the given charts are used.
     """
     depth = int(depth)
     if depth < 1:
         raise ValueError("growth_vector: depth must be >= 1.")
-    cfg = pair.config(p)
+    cfg = well_conditioned(pair, pair.config(p))
     dtype = cfg.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else rtol
     if not isinstance(rtol_, jax.core.Tracer):
@@ -187,7 +201,49 @@ def growth_vector(
         result=result,
         words=words,
         dim=pair.dim,
+        charts=charts if static is None else np.asarray(static, np.int32),
     )
+
+
+EDGE_FRACTION = 0.05
+
+
+def _near_edge(surface, q, chart: int) -> bool:
+    """Whether `q` (concrete) lies inside chart `chart`'s domain but within
+    `EDGE_FRACTION` of the domain's narrowest finite width from its edge (never for
+    an unbounded chart; a point outside is left to the checks, which report it)."""
+    lo, hi = (np.asarray(b, float) for b in surface.domain(chart))
+    width = hi - lo
+    finite = np.isfinite(width)
+    if not finite.any():
+        return False
+    q = np.asarray(q, float)
+    distance = np.min(np.minimum(q - lo, hi - q))  # `surface.edge_distance`
+    return bool(0 < distance < EDGE_FRACTION * width[finite].min())
+
+
+def well_conditioned(pair: ContactPair, cfg: Config) -> Config:
+    """`cfg` itself, or, when it is concrete and lies near the edge of a chart of an
+    atlas with several charts (`_near_edge`), the same configuration in the best
+    chart of that surface (`surface.best_chart`, `jr.rechart`); see
+    `jr.growth_vector`."""
+    if pair.is_disk or isinstance(cfg.coords, jax.core.Tracer):
+        return cfg
+    static = static_charts(cfg.charts)
+    if static is None:
+        return cfg
+    charts, moved = list(static), False
+    for i, (surface, q) in enumerate(((pair.obj1, cfg.u1), (pair.obj2, cfg.u2))):
+        if surface.num_charts > 1 and _near_edge(surface, q, static[i]):
+            best, _ = surface.best_chart(q, static[i])
+            moved |= int(best) != static[i]
+            charts[i] = int(best)
+    if not moved:
+        return cfg
+    from ._lift import rechart
+
+    out = rechart(pair, cfg, tuple(charts))
+    return Config(out.coords, tuple(charts))
 
 
 # ------------------------------------------------------------ controllability

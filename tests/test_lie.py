@@ -253,6 +253,37 @@ def test_growth_vector_throws_on_invalid_configuration():
     assert gv.result == jr.RESULTS.nonfinite_input
 
 
+@pytest.mark.parametrize("gap", [1e-4, -8e-4])
+def test_growth_vector_near_a_pole_of_its_chart(gap):
+    # A ball on the plane has growth (2, 3, 5) at every configuration (MATH.md): in
+    # the sphere's chart 0 at 1e-4 from a pole it read (2, 2, 2), and (2, 3, 4) at
+    # 8e-4, because chart coordinates are ill-conditioned there.
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    u = math.copysign(math.pi / 2 - abs(gap), gap)
+    p = jr.Config(jnp.array([u, 0.2, 0.3, -0.4, 0.5]), (0, 0))
+    gv = jr.growth_vector(pair, p)
+    assert gv.growth == (2, 3, 5)
+    assert tuple(np.asarray(gv.charts)) == (1, 0)  # the sphere's other chart
+    # the frame's first columns span the rolling distribution of chart 0 pushed
+    # forward by the chart transition (jacfwd of jr.rechart): the fields themselves
+    # are those of the new chart's contact frame, a rotation (by the change of psi)
+    # of the pushed-forward ones
+    moved = jr.rechart(pair, p, (1, 0))
+    jac = jax.jacfwd(lambda x: jr.rechart(pair, jr.Config(x, (0, 0)), (1, 0)).coords)(
+        p.coords
+    )
+    pushed = np.asarray(jac @ pair.rolling_fields(p))
+    rot, *_ = np.linalg.lstsq(pushed, np.asarray(gv.frame[:, :2]), rcond=None)
+    np.testing.assert_allclose(pushed @ rot, gv.frame[:, :2], atol=1e-8)
+    np.testing.assert_allclose(rot.T @ rot, np.eye(2), atol=1e-8)
+    np.testing.assert_allclose(
+        gv.frame[:, :2], pair.rolling_fields(moved), rtol=1e-12, atol=1e-12
+    )
+    # away from the edge the configuration's own charts are used
+    inside = jr.growth_vector(pair, jnp.array([1.0, 0.2, 0.3, -0.4, 0.5]))
+    assert tuple(np.asarray(inside.charts)) == (0, 0)
+
+
 @pytest.mark.slow
 def test_ellipsoid_on_plane_rank_5():
     rep = jr.controllability(
