@@ -21,6 +21,7 @@ from ._rank import (
     as_charts,
     default_rtol,
     static_charts,
+    well_conditioned,
 )
 from ._results import RESULTS, result_message, status_result
 from ._stored import one_shot_program
@@ -40,8 +41,11 @@ class Reachability(eqx.Module):
     - `basis` (static): the Hall words of the fields that span the leaf.
     - `controls` (leaf_dim,): exponential coordinates `t` of the closest point:
       it is the time-1 flow of `sum_i t_i Y_i` from the start (`basis` fields).
-    - `closest` (n,): that configuration, in the start's charts.
+    - `closest` (n,): that configuration, in the charts `charts`.
     - `result`: `RESULTS.successful`, or `RESULTS.unreachable`.
+    - `charts` (2,): the charts of the leaf search, `controls` and `closest`: the
+      start's, unless it lies near the edge of one of them (then the atlas's best
+      chart there, as in `jr.growth_vector`).
     """
 
     reachable: Any
@@ -52,6 +56,7 @@ class Reachability(eqx.Module):
     leaf_dim: int = eqx.field(static=True)
     dim: int = eqx.field(static=True)
     basis: tuple = eqx.field(static=True)
+    charts: Any = None
 
     def __str__(self) -> str:
         if self.leaf_dim == self.dim:
@@ -115,12 +120,19 @@ def reachability(
     dtype = cfg0.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else float(rtol)
     pairs = _broadcast_pair(pair, 2)
-    # Host arrays (eager jnp ops would each compile a program on first use).
-    coords = np.stack([np.asarray(cfg0.coords), np.asarray(cfgf.coords, dtype)])
-    charts = np.stack([np.asarray(cfg0.charts), np.asarray(cfgf.charts)])
-    frame, scales, _, ranks, status, _ = _evaluate(
-        pairs, coords, charts, int(depth), rtol_
-    )
+
+    def evaluate(a, b):
+        # Host arrays (eager jnp ops would each compile a program on first use).
+        coords = np.stack([np.asarray(a.coords), np.asarray(b.coords, dtype)])
+        charts = np.stack([np.asarray(a.charts), np.asarray(b.charts)])
+        return coords, _evaluate(pairs, coords, charts, int(depth), rtol_)
+
+    # The rank and the leaf search in charts where neither configuration is near
+    # an edge (see `jr.growth_vector`): in the sphere's chart 0 near a pole a ball
+    # on the plane read rank 2, "unreachable", and the leaf search of two equal
+    # balls, whose flow keeps its charts, failed from 0.07 from the pole.
+    cfg0, cfgf = well_conditioned(pair, cfg0), well_conditioned(pair, cfgf)
+    coords, (frame, scales, _, ranks, status, _) = evaluate(cfg0, cfgf)
     if np.any(status != 0):
         which = int(np.flatnonzero(np.asarray(status) != 0)[0])
         raise ValueError(
@@ -140,6 +152,7 @@ def reachability(
             leaf_dim=dim,
             dim=dim,
             basis=words[:0],
+            charts=np.asarray(cfg0.charts),
         )
     scaled = frame[0] / np.where(scales[0] > 0, scales[0], 1.0)[None, :]
     idx = _independent_columns(scaled, rank, rtol_)
@@ -180,6 +193,7 @@ def reachability(
         leaf_dim=rank,
         dim=dim,
         basis=tuple(words[i] for i in idx),
+        charts=np.asarray(cfg0.charts),
     )
 
 

@@ -349,6 +349,30 @@ def test_reachability_on_and_off_the_leaf_of_two_equal_balls():
         jr.reachability(pair, p0, off, throw=True)
 
 
+def test_reachability_from_near_a_pole_of_the_start_chart():
+    # From 1e-4 of a pole of the sphere's chart 0 a ball on the plane read rank 2,
+    # "unreachable"; two equal balls' leaf search failed from there (0.07 too).
+    near = jnp.asarray([math.pi / 2 - 1e-4, 0.2, 0.1, -0.2, 0.4])
+    ball = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
+    rep = jr.reachability(ball, near, jnp.asarray([0.5, -0.3, 0.2, 0.4, 1.0]))
+    assert bool(rep.reachable) and rep.leaf_dim == 5
+    pair = jr.ContactPair(jr.Sphere(1.0), jr.Sphere(1.0))
+    square = jr.curves.Polyline(jnp.array([[0.1, -0.2], [0.3, -0.1], [0.2, 0.2]]))
+    traj = jr.lift(pair, near, square, on="obj2")
+    on = jr.Config(traj.final_state, traj.final_charts)
+    off = jr.Config(traj.final_state.at[4].add(1e-3), traj.final_charts)
+    # the independent check of the leaf: the mirror invariant
+    inv0 = _mirror_invariant(pair, jr.Config(near, (0, 0)))
+    assert float(jnp.max(jnp.abs(_mirror_invariant(pair, on) - inv0))) < 1e-8
+    assert float(jnp.max(jnp.abs(_mirror_invariant(pair, off) - inv0))) > 1e-4
+    rep_on = jr.reachability(pair, near, on)
+    assert rep_on.leaf_dim == 2 and bool(rep_on.reachable)
+    assert tuple(np.asarray(rep_on.charts)) == (1, 0)
+    closest = jr.Config(jnp.asarray(rep_on.closest), tuple(np.asarray(rep_on.charts)))
+    np.testing.assert_allclose(pair.pose(closest), pair.pose(on), atol=1e-7)
+    assert not bool(jr.reachability(pair, near, off).reachable)
+
+
 def test_reachability_full_rank_is_chow(ball_plane_report):
     pair = jr.ContactPair(jr.Sphere(1.0), jr.Plane())
     rep = jr.reachability(pair, jnp.zeros(5), jnp.asarray([0.5, 1.0, 3.0, -2, 1.0]))
