@@ -120,19 +120,17 @@ def reachability(
     dtype = cfg0.coords.dtype
     rtol_ = default_rtol(dtype) if rtol is None else float(rtol)
     pairs = _broadcast_pair(pair, 2)
-
-    def evaluate(a, b):
-        # Host arrays (eager jnp ops would each compile a program on first use).
-        coords = np.stack([np.asarray(a.coords), np.asarray(b.coords, dtype)])
-        charts = np.stack([np.asarray(a.charts), np.asarray(b.charts)])
-        return coords, _evaluate(pairs, coords, charts, int(depth), rtol_)
-
     # The rank and the leaf search in charts where neither configuration is near
     # an edge (see `jr.growth_vector`): in the sphere's chart 0 near a pole a ball
     # on the plane read rank 2, "unreachable", and the leaf search of two equal
     # balls, whose flow keeps its charts, failed from 0.07 from the pole.
     cfg0, cfgf = well_conditioned(pair, cfg0), well_conditioned(pair, cfgf)
-    coords, (frame, scales, _, ranks, status, _) = evaluate(cfg0, cfgf)
+    # Host arrays (eager jnp ops would each compile a program on first use).
+    coords = np.stack([np.asarray(cfg0.coords), np.asarray(cfgf.coords, dtype)])
+    charts = np.stack([np.asarray(cfg0.charts), np.asarray(cfgf.charts)])
+    frame, scales, _, ranks, status, _ = _evaluate(
+        pairs, coords, charts, int(depth), rtol_
+    )
     if np.any(status != 0):
         which = int(np.flatnonzero(np.asarray(status) != 0)[0])
         raise ValueError(
