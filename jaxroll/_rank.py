@@ -171,11 +171,13 @@ def growth_vector(
     edge of a chart (a pole of the sphere's chart 0) chart coordinates are
     ill-conditioned, and the unit ball on the plane read `(2, 3, 4)` at 8e-4 from
     the pole and `(2, 2, 2)` at 1e-4. So a concrete `p` closer to the edge of its
-    chart than `EDGE_FRACTION` (5 %) of the chart's narrowest finite width is first
+    chart than `EDGE_FRACTION` (10 %) of the chart's narrowest finite width is first
     re-expressed (`jr.rechart`) in the chart of the atlas where it lies farthest
     from the edge (`surface.best_chart`), and `frame`, `scales` and the singular
     values are in those charts (`GrowthVector.charts`). Under a transform (a traced
-    `p`) the given charts are used.
+    `p`) the given charts are used. (The margin is float32's: at the default rtol,
+    3.5e-4 there, the ball's sigma_5 / sigma_1 in chart 0 is 6.5e-4 at 0.16 from the
+    pole and 4.8e-3 at 0.31, the 10 % edge; float64's rtol is 1.5e-8.)
     """
     depth = int(depth)
     if depth < 1:
@@ -205,7 +207,7 @@ def growth_vector(
     )
 
 
-EDGE_FRACTION = 0.05
+EDGE_FRACTION = 0.1
 
 
 def _near_edge(surface, q, chart: int) -> bool:
