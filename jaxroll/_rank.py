@@ -14,6 +14,7 @@ from jaxtyping import Array, ArrayLike, Int
 from ._brackets import _frame_function, _hall_indices, hall_basis
 from ._contact import Config, ContactPair
 from ._custom_types import ConfigCoords
+from ._lift import rechart
 from ._misc import eps
 from ._progress import Progress, as_meter
 from ._results import RESULTS, raise_if_failed, status_result
@@ -242,8 +243,6 @@ def well_conditioned(pair: ContactPair, cfg: Config) -> Config:
             charts[i] = int(best)
     if not moved:
         return cfg
-    from ._lift import rechart
-
     out = rechart(pair, cfg, tuple(charts))
     return Config(out.coords, tuple(charts))
 
