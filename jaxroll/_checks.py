@@ -38,18 +38,21 @@ class PoseCheck(eqx.Module):
     speed: Array
     speed_rounding: Array | float = 0.0
 
-    def _relative(self, x: Array) -> Array:
-        top = jnp.max(self.speed)
-        moving = top > self.speed_rounding
-        return jnp.max(x) / jnp.where(moving, top, jnp.ones_like(top))
-
     @property
     def max_slip(self) -> Array:
-        return self._relative(self.slip)
+        return _relative_max(self.slip, self.speed, self.speed_rounding)
 
     @property
     def max_spin(self) -> Array:
-        return self._relative(self.spin)
+        return _relative_max(self.spin, self.speed, self.speed_rounding)
+
+
+@jax.jit
+def _relative_max(x: Array, speed: Array, rounding) -> Array:
+    """`max(x) / max(speed)`, or `max(x)` where `max(speed) <= rounding`: one
+    compiled program (eagerly, each of its operations would compile alone)."""
+    top = jnp.max(speed)
+    return jnp.max(x) / jnp.where(top > rounding, top, jnp.ones_like(top))
 
 
 def _stencil_weights(ts: Array, half: int) -> Array:
